@@ -1,0 +1,23 @@
+# FESTO DMSP-20-200N fluidic muscle. Sources: ../shared/reference/twin.md.
+# Pressure p in bar gauge, contraction kappa in % of the nominal length, force in N.
+nominal_length_m: 0.200
+max_contraction_pct: 25.0
+# F(p, kappa) = (a p + b) exp(c kappa) + d p kappa + e p + f, clamped >= 0 (pull only).
+# Least-squares fit to the Festo catalogue curves (6.8 N RMS over -2..25 %, 0..6 bar).
+force_map:
+  a: -15.00935      # N/bar
+  b: 277.0167       # N
+  c: -0.29582       # 1/%
+  d: -8.18757       # N/(bar %)
+  e: 267.72487      # N/bar
+  f: -273.82653     # N
+# Muscle volume V(s) = sum b_i s^i, s = contraction in metres, V in m^3.
+# Energy-consistent with the force map (dV/ds = dF/dp); the paper's 5th-order form.
+volume_poly_m3: [6.28122e-5, 2.52728e-3, -1.07522e-2, -0.327509, 5.50254, -36.1232]
+dead_volume_m3: 10.0e-6     # tubing and fittings [assumed]
+# Dahl-type small-signal stiffness element standing in for rubber viscoelasticity:
+# dF_h/dt = sigma_h dL/dt (1 - sgn(dL/dt) F_h / h), h = h0 + h_per_bar * p.
+hysteresis:
+  sigma_h_N_per_m: 5200.0
+  h0_N: 4.0
+  h_per_bar_N: 4.0

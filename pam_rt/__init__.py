@@ -1,0 +1,12 @@
+"""pam_rt: real-time controller for a pneumatic-muscle elbow joint.
+
+Repository layout and conventions: see README.md, section "Design".
+"""
+
+from pathlib import Path
+
+__version__ = "0.1.0"
+
+#: Repository root when running from a checkout (config/, calibration/ live here).
+REPO_ROOT = Path(__file__).resolve().parent.parent
+

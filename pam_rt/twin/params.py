@@ -1,0 +1,223 @@
+"""Schemas of the rig's calibration files (calibration/*.yaml) and their loader.
+
+These numbers describe the physical rig. The twin uses them as its "true" plant (with
+optional perturbations); the run-time controllers use the same files as their model.
+Units are in the key names (bar = bar gauge unless ``_abs``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+from pam_rt.config import load, spec
+
+# --------------------------------------------------------------------------- muscle
+
+
+@dataclass(frozen=True)
+class ForceMap:
+    """F(p, kappa) = (a p + b) exp(c kappa) + d p kappa + e p + f  [N; p bar, kappa %]."""
+
+    a: float
+    b: float
+    c: float
+    d: float
+    e: float
+    f: float
+
+
+@dataclass(frozen=True)
+class Hysteresis:
+    sigma_h_N_per_m: float = spec(ge=0.0)
+    h0_N: float = spec(gt=0.0)
+    h_per_bar_N: float = spec(ge=0.0)
+
+
+@dataclass(frozen=True)
+class MuscleParams:
+    nominal_length_m: float = spec(gt=0.0, le=2.0)
+    max_contraction_pct: float = spec(gt=0.0, le=40.0)
+    force_map: ForceMap
+    volume_poly_m3: tuple[float, ...] = spec(min_len=1, max_len=8)
+    dead_volume_m3: float = spec(ge=0.0)
+    hysteresis: Hysteresis
+
+
+# --------------------------------------------------------------------------- valve
+
+
+@dataclass(frozen=True)
+class ValveCommand:
+    centre_V: float = spec(ge=0.0, le=10.0)
+    half_span_V: float = spec(gt=0.0, le=10.0)
+    fill_side: Literal["above", "below"] = "above"
+    min_V: float = spec(default=0.0, ge=0.0, le=10.0)
+    max_V: float = spec(default=10.0, ge=0.0, le=10.0)
+
+    def __post_init__(self) -> None:
+        if not self.min_V < self.max_V:
+            raise ValueError(f"min_V must be < max_V, got {self.min_V} >= {self.max_V}")
+
+
+@dataclass(frozen=True)
+class Spool:
+    omega_rad_s: float = spec(gt=0.0)
+    zeta: float = spec(gt=0.0, le=5.0)
+
+
+@dataclass(frozen=True)
+class Flow:
+    a_eff_max_mm2: float = spec(gt=0.0, le=1000.0)
+    underlap_frac: float = spec(ge=0.0, lt=0.5)
+    b_critical: float = spec(gt=0.0, lt=1.0)
+
+
+@dataclass(frozen=True)
+class Gas:
+    kappa: float = spec(gt=1.0, le=2.0)
+    R_J_per_kgK: float = spec(gt=0.0)
+    T_K: float = spec(gt=0.0)
+    atmosphere_bar: float = spec(gt=0.0)
+
+
+@dataclass(frozen=True)
+class ValveParams:
+    command: ValveCommand
+    safe_voltage_V: float = spec(ge=0.0, le=10.0)
+    spool: Spool
+    flow: Flow
+    gas: Gas
+    supply_bar: float = spec(gt=0.0, le=12.0)
+
+    def __post_init__(self) -> None:
+        c = self.command
+        if not c.min_V <= self.safe_voltage_V <= c.max_V:
+            raise ValueError(
+                f"safe_voltage_V must lie within command.min_V..max_V, got {self.safe_voltage_V}"
+            )
+
+
+# --------------------------------------------------------------------------- sensors
+
+
+@dataclass(frozen=True)
+class Sensor:
+    gain_V_per_unit: float = spec()
+    offset_V: float = spec()
+    unit: str
+    plausible_V: tuple[float, float]
+    noise_sigma_V: float = spec(ge=0.0)
+    lag_s: float = spec(ge=0.0, le=1.0)
+    range_V: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if self.gain_V_per_unit == 0.0:
+            raise ValueError("gain_V_per_unit must be non-zero")
+        lo, hi = self.plausible_V
+        if not lo < hi:
+            raise ValueError(f"plausible_V must be [low, high] with low < high, got {lo}, {hi}")
+        if not self.range_V[0] < self.range_V[1]:
+            raise ValueError("range_V must be [low, high] with low < high")
+
+
+@dataclass(frozen=True)
+class SensorsParams:
+    pressure: Sensor
+    angle: Sensor
+    adc_bits: int = spec(default=16, ge=8, le=24)
+
+
+# --------------------------------------------------------------------------- mechanism
+
+
+@dataclass(frozen=True)
+class SliderCrank:
+    crank_m: float = spec(gt=0.0)
+    rod_m: float = spec(gt=0.0)
+    offset_m: float = spec(ge=0.0)
+    psi0_deg: float = spec(gt=0.0, lt=360.0)
+    prestretch_pct: float = spec(ge=-10.0, le=10.0)
+
+
+@dataclass(frozen=True)
+class Pendulum:
+    length_m: float = spec(gt=0.0)
+    mass_kg: float = spec(gt=0.0)
+    com_m: float = spec(gt=0.0)
+    inertia_kgm2: float = spec(gt=0.0)
+    gravity_m_s2: float = spec(default=9.81, gt=0.0)
+
+
+@dataclass(frozen=True)
+class Friction:
+    viscous_Nms_per_rad: float = spec(ge=0.0)
+    coulomb_Nm: float = spec(ge=0.0)
+    coulomb_smoothing_rad_s: float = spec(gt=0.0)
+
+
+@dataclass(frozen=True)
+class Stops:
+    lower_rad: float
+    upper_rad: float
+    stiffness_Nm_per_rad: float = spec(gt=0.0)
+    damping_Nms_per_rad: float = spec(ge=0.0)
+
+    def __post_init__(self) -> None:
+        if not self.lower_rad < self.upper_rad:
+            raise ValueError("lower_rad must be < upper_rad")
+
+
+@dataclass(frozen=True)
+class MechanismParams:
+    slider_crank: SliderCrank
+    pendulum: Pendulum
+    friction: Friction
+    stops: Stops
+
+
+# --------------------------------------------------------------------------- all
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Everything the physics needs, from one calibration directory."""
+
+    muscle: MuscleParams
+    valve: ValveParams
+    sensors: SensorsParams
+    mechanism: MechanismParams
+
+
+def load_plant(calibration_dir: str | Path) -> PlantParams:
+    """Load muscle.yaml, valve.yaml, sensors.yaml and mechanism.yaml from a directory."""
+    d = Path(calibration_dir)
+    return PlantParams(
+        muscle=load(d / "muscle.yaml", MuscleParams),
+        valve=load(d / "valve.yaml", ValveParams),
+        sensors=load(d / "sensors.yaml", SensorsParams),
+        mechanism=load(d / "mechanism.yaml", MechanismParams),
+    )
+
+
+__all__ = [
+    "ForceMap",
+    "Hysteresis",
+    "MuscleParams",
+    "ValveCommand",
+    "Spool",
+    "Flow",
+    "Gas",
+    "ValveParams",
+    "Sensor",
+    "SensorsParams",
+    "SliderCrank",
+    "Pendulum",
+    "Friction",
+    "Stops",
+    "MechanismParams",
+    "PlantParams",
+    "load_plant",
+    "replace",
+]
