@@ -1,0 +1,66 @@
+"""Schema of a model-set file (calibration/model_set.yaml and what `pam-rt identify` writes).
+
+A model set is N local models of the joint, each valid over an angle range:
+
+    p = j theta'' + c theta' + k theta (+ p0)      p in bar gauge, theta in rad
+
+plus, optionally, the steady pressure-vs-angle map measured on the rig (or twin). The
+paper's Table 3 is the shipped set. Consumers: the LSDP design (nominal + relative
+perturbation), the scheduled feedforward (local model and static map at the reference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pam_rt.config import load, spec
+
+
+@dataclass(frozen=True)
+class LocalModel:
+    j: float = spec(gt=0.0, unit="bar s^2/rad")
+    c: float = spec(gt=0.0, unit="bar s/rad")
+    k: float = spec(gt=0.0, unit="bar/rad")
+    #: Angle range the model belongs to, [low, high] in rad.
+    theta: tuple[float, float] = spec(ge=-0.5, le=2.0)
+    #: Offset of the local fit p = ... + p0 (bar); None when not identified.
+    p0: float | None = None
+    #: Fit quality (variance accounted for, 0..1); None for published models.
+    fit: float | None = None
+
+    def __post_init__(self) -> None:
+        lo, hi = self.theta
+        if not lo < hi:
+            raise ValueError(f"theta must be [low, high] with low < high, got [{lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class StaticMap:
+    """Steady pressure needed to hold each angle (bar gauge over rad)."""
+
+    theta: tuple[float, ...] = spec(min_len=2)
+    p_bar: tuple[float, ...] = spec(min_len=2)
+
+    def __post_init__(self) -> None:
+        if len(self.theta) != len(self.p_bar):
+            raise ValueError(
+                f"theta and p_bar must have the same length, got {len(self.theta)} "
+                f"and {len(self.p_bar)}"
+            )
+        if any(b <= a for a, b in zip(self.theta, self.theta[1:], strict=False)):
+            raise ValueError("theta must be strictly increasing")
+
+
+@dataclass(frozen=True)
+class ModelSet:
+    models: tuple[LocalModel, ...] = spec(min_len=2)
+    static_map: StaticMap | None = None
+    name: str = ""
+    #: Where the models came from (paper table, identification run id ...).
+    source: str = ""
+
+
+def load_model_set(path: str | Path) -> ModelSet:
+    """Load and validate a model-set YAML (ConfigError names file, key and reason)."""
+    return load(path, ModelSet)
