@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "synth",
     "robustness",
     "hw_check",
+    "validate",
     "calibrate",
     "latency",
     "bench",
