@@ -1,0 +1,187 @@
+"""The socket protocol: framing, errors, limits, peer checks, concurrency."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+import threading
+import time
+
+import pytest
+
+from pam_rt.ipc import AccessPolicy, Client, DaemonError, IpcServer, Peer, resolve_socket_path
+
+
+@pytest.fixture
+def server(tmp_path):
+    calls = []
+    logs = []
+    gate = threading.Event()
+
+    def handler(cmd, args, peer):
+        calls.append((cmd, args, peer.uid))
+        if cmd == "echo":
+            return {"args": args}
+        if cmd == "slow":
+            gate.wait(5)
+            return {"slow": True}
+        if cmd == "fail":
+            raise DaemonError("NOT_ALLOWED", "not now")
+        if cmd == "boom":
+            raise RuntimeError("kaput")
+        raise DaemonError("UNKNOWN_COMMAND", f"unknown command {cmd!r}")
+
+    srv = IpcServer(tmp_path / "s.sock", handler, max_message_bytes=1024,
+                    log=lambda p, m: logs.append((p, m)))
+    srv.start()
+    srv.calls, srv.logs, srv.gate = calls, logs, gate
+    yield srv
+    gate.set()
+    srv.close()
+
+
+def _raw(path, data: bytes) -> list[dict]:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(3)
+    s.connect(str(path))
+    s.sendall(data)
+    s.shutdown(socket.SHUT_WR)
+    buf = b""
+    while chunk := s.recv(65536):
+        buf += chunk
+    s.close()
+    return [json.loads(x) for x in buf.splitlines()]
+
+
+def test_roundtrip_and_ids(server):
+    with Client(server.path) as c:
+        assert c.request("echo", x=1, y="a") == {"args": {"x": 1, "y": "a"}}
+        resp = c.roundtrip({"id": "abc", "cmd": "echo", "args": {}})
+        assert resp == {"id": "abc", "ok": True, "result": {"args": {}}}
+    assert server.calls[0][2] == os.getuid()
+
+
+def test_socket_mode_0660(server):
+    assert stat.S_IMODE(os.stat(server.path).st_mode) == 0o660
+
+
+def test_error_codes(server):
+    with Client(server.path) as c:
+        with pytest.raises(DaemonError) as e:
+            c.request("fail")
+        assert e.value.code == "NOT_ALLOWED"
+        with pytest.raises(DaemonError) as e:
+            c.request("nope")
+        assert e.value.code == "UNKNOWN_COMMAND"
+        with pytest.raises(DaemonError) as e:
+            c.request("boom")
+        assert e.value.code == "INTERNAL" and "kaput" in e.value.message
+        # the connection survives errors
+        assert c.request("echo") == {"args": {}}
+
+
+@pytest.mark.parametrize(
+    "line",
+    [b"garbage\n", b"[1,2]\n", b'{"id":1}\n', b'{"id":1,"cmd":"echo","args":[1]}\n',
+     b'{"id":1.5,"cmd":"echo"}\n', b'{"id":1,"cmd":"echo","extra":1}\n', b"\xff\xfe\n"],
+)
+def test_bad_requests_change_nothing(server, line):
+    (resp,) = _raw(server.path, line)
+    assert resp["ok"] is False and resp["error"]["code"] == "BAD_REQUEST"
+    assert server.calls == []
+
+
+def test_too_large_closes_connection(server):
+    big = b'{"id":1,"cmd":"echo","args":{"x":"' + b"a" * 5000 + b'"}}\n'
+    resps = _raw(server.path, big + b'{"id":2,"cmd":"echo"}\n')
+    assert resps[0]["error"]["code"] == "TOO_LARGE"
+    assert len(resps) == 1  # nothing after the oversized line is executed
+    assert server.calls == []
+    # and the client API reports it too, even with a huge payload without newline
+    with Client(server.path) as c, pytest.raises(DaemonError) as e:
+        c.request_raw(b"x" * 200000)
+    assert e.value.code == "TOO_LARGE"
+
+
+def test_many_clients_while_one_blocks(server):
+    slow_result = {}
+
+    def slow():
+        with Client(server.path) as c:
+            slow_result.update(c.request("slow"))
+
+    t = threading.Thread(target=slow)
+    t.start()
+    time.sleep(0.05)
+    clients = [Client(server.path) for _ in range(8)]
+    for i, c in enumerate(clients):
+        assert c.request("echo", i=i) == {"args": {"i": i}}
+    for c in clients:
+        c.close()
+    server.gate.set()
+    t.join(3)
+    assert slow_result == {"slow": True}
+
+
+def test_not_running_message(tmp_path):
+    with pytest.raises(DaemonError) as e:
+        Client(tmp_path / "none.sock").request("status")
+    assert e.value.code == "NOT_RUNNING" and "none.sock" in e.value.message
+
+
+def test_stale_socket_replaced_but_live_one_refused(tmp_path, server):
+    with pytest.raises(OSError):
+        IpcServer(server.path, lambda *a: {}).start()
+    stale = tmp_path / "stale.sock"
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(str(stale))
+    s.close()  # file remains, nobody listens
+    srv = IpcServer(stale, lambda c, a, p: {"ok": 1})
+    srv.start()
+    try:
+        assert Client(stale).request("x") == {"ok": 1}
+    finally:
+        srv.close()
+    assert not stale.exists()
+
+
+def test_peer_policy_rejects_strangers(tmp_path):
+    class Nobody(AccessPolicy):
+        def allows(self, peer):
+            return False
+
+    logs = []
+    srv = IpcServer(tmp_path / "p.sock", lambda c, a, p: {}, policy=Nobody(),
+                    log=lambda p, m: logs.append((p, m)))
+    srv.start()
+    try:
+        with pytest.raises(DaemonError) as e:
+            Client(srv.path).request("status")
+        assert e.value.code == "PERMISSION_DENIED"
+    finally:
+        srv.close()
+    assert any("REJECTED" in m and f"uid={os.getuid()}" in m for _, m in logs)
+
+
+def test_access_policy_rules():
+    pol = AccessPolicy(allowed_users=("alice",), allowed_groups=("no-such-group-xyz",))
+    assert pol.allows(Peer(1, 0, 0))
+    assert pol.allows(Peer(1, os.getuid(), 12345))
+    stranger = Peer(1, 54321, 54321)
+    assert not pol.allows(stranger)
+    import grp
+
+    g = grp.getgrgid(os.getgid()).gr_name
+    assert AccessPolicy(allowed_groups=(g,)).allows(Peer(1, 54321, os.getgid()))
+
+
+def test_resolve_socket_path(monkeypatch, tmp_path):
+    monkeypatch.delenv("PAM_RT_SOCKET", raising=False)
+    monkeypatch.setenv("RUNTIME_DIRECTORY", f"{tmp_path}/a:{tmp_path}/b")
+    assert resolve_socket_path() == tmp_path / "a" / "pam-rt.sock"
+    assert resolve_socket_path(None, "/x/y.sock").as_posix() == "/x/y.sock"
+    assert resolve_socket_path("/c.sock", "/x/y.sock").as_posix() == "/c.sock"
+    monkeypatch.delenv("RUNTIME_DIRECTORY")
+    assert resolve_socket_path().as_posix() == "/run/pam-rt/pam-rt.sock"
