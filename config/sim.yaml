@@ -1,0 +1,59 @@
+# pam_rt daemon configuration: the digital twin instead of the rig.
+# Loaded by pam_rt.settings.load_settings (schema: pam_rt/settings.py). Relative paths
+# resolve against the repository root. Units are in the key names: rad (0 = horizontal,
+# positive up), bar gauge, s, Hz, us.
+
+calibration_dir: calibration      # muscle/valve/sensors/mechanism.yaml of the (simulated) rig
+
+loop:
+  rate_hz: 1000.0                 # fixed-rate loop, Hz; the controller's sample time must match
+  spin_us: 0.0                    # busy-wait this long before each deadline (0 = sleep only), us
+  late_policy: skip               # missed slots are skipped and counted, never caught up
+  overrun_budget: 5               # consecutive overruns -> safe stop (FAULT)
+  grace_s: 1.0                    # start-up grace: overruns counted but not charged, s
+  ring_capacity: 65536            # telemetry ring, records (65 s at 1 kHz)
+  hist_bin_us: 1.0                # timing histogram bin width, us
+  hist_bins: 5000                 # bins (5 ms range; the exact max is kept separately)
+  status_every_ticks: 10          # status block refresh, ticks
+
+rt:
+  priority: 80                    # SCHED_FIFO priority of the control process (0 = don't)
+  cpu: null                       # pin to this CPU (null = no pinning)
+  mlock: true                     # mlockall(MCL_CURRENT|MCL_FUTURE)
+  gc_freeze: true                 # gc.freeze() + gc.disable() before the loop
+  lock_required: false            # false: run degraded (and say so) when the OS refuses
+
+safety:
+  angle_min_rad: 0.05             # soft limits inside 0..pi/2; STOPPING ramps down to min
+  angle_max_rad: 1.45
+  angle_margin_rad: 0.1           # measured angle beyond max + margin -> FAULT
+  pressure_max_bar: 5.0           # measured pressure above this -> FAULT, bar gauge
+  tracking_error_max_rad: 0.5     # |r - theta| while TRACKING above this -> FAULT
+  stop_speed_rad_s: 0.3           # STOPPING ramp speed
+  stop_vent_s: 0.5                # vent at the safe voltage this long, then IDLE
+  stop_timeout_s: 15.0            # STOPPING unfinished after this long -> IDLE (safe) anyway
+
+control:
+  controller: config/controllers/paper_M8_1000hz.yaml
+  model_set: calibration/model_set.yaml
+  outer: hinf                     # hinf | pid
+  feedforward: none               # none | nominal | scheduled
+  pressure_min_bar: 0.0           # outer-loop pressure demand limits (anti-windup), bar gauge
+  pressure_max_bar: 4.0
+
+hal:
+  backend: sim                    # sim | daqmx
+  sim:
+    # realtime: the twin runs in its own process (pam_rt.runtime.simproc) so that it
+    # outlives a killed control process, like the hardware does. virtual: lockstep, in
+    # process, for tests.
+    clock: realtime
+    seed: 0                       # sensor noise seed
+    initial_angle_rad: 0.0        # the joint starts hanging at the lower stop
+
+daemon:
+  socket: ""                      # "" = $RUNTIME_DIRECTORY/pam-rt.sock, else /run/pam-rt/pam-rt.sock
+  state_dir: ""                   # "" = $STATE_DIRECTORY, else /var/lib/pam-rt
+  allowed_users: []
+  allowed_groups: [pam-rt]
+  max_message_bytes: 65536
