@@ -18,3 +18,16 @@ class DaemonSettings:
     allowed_groups: tuple[str, ...] = ("pam-rt",)
     #: Largest request line accepted, bytes.
     max_message_bytes: int = spec(default=65536, ge=256, le=16 * 1024 * 1024)
+    #: The manager drains the telemetry ring into the recorder this often, s.
+    drain_interval_s: float = spec(default=0.02, gt=0.0, le=1.0)
+    #: A run keeps recording this long after the loop left TRACKING/STOPPING, so the end
+    #: (HOLD, IDLE or FAULT) is on record, s.
+    run_tail_s: float = spec(default=0.25, ge=0.0, le=10.0)
+    #: How long a mailbox command may wait for the loop's acknowledgement, s.
+    ack_timeout_s: float = spec(default=2.0, gt=0.0, le=60.0)
+    #: How long the control process may take to start ticking, s.
+    start_timeout_s: float = spec(default=20.0, gt=0.0, le=300.0)
+    #: On shutdown, how long to wait for the control process to exit before killing it, s.
+    shutdown_timeout_s: float = spec(default=5.0, gt=0.0, le=60.0)
+    #: sd_notify STATUS= refresh interval, s.
+    notify_status_interval_s: float = spec(default=1.0, gt=0.0, le=60.0)

@@ -1,0 +1,125 @@
+"""``pam-rt runs``, ``export RUN``, ``plot RUN``: recorded runs in the state directory.
+
+The run files are read directly (the state directory is group-readable for pam-rt);
+the daemon is asked only where its state directory is, unless ``--state-dir`` says so —
+then no daemon is needed at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.table import Table
+
+from pam_rt.commands._common import CommandError, add_json_flag, console, emit
+from pam_rt.commands.control_cmds import add_socket_flag, call
+from pam_rt.runtime import recorder
+
+
+def _state_dir(args: argparse.Namespace) -> Path:
+    if args.state_dir:
+        return Path(args.state_dir)
+    return Path(call(args, "runs")["state_dir"])
+
+
+def _runs(args: argparse.Namespace) -> int:
+    if args.state_dir:
+        sd = Path(args.state_dir)
+        runs = recorder.list_runs(sd)
+    else:
+        res = call(args, "runs")
+        sd, runs = Path(res["state_dir"]), res["runs"]
+
+    def render() -> None:
+        t = Table(title=f"runs in {sd}", title_justify="left")
+        for c in ("id", "trajectory", "start (UTC)", "ticks", "s", "end", "fault"):
+            t.add_column(c)
+        for r in runs:
+            t.add_row(r["id"], str(r.get("trajectory") or "-"), str(r.get("start_time") or "-"),
+                      str(r["n_ticks"]),
+                      "-" if r.get("duration_s") is None else f"{r['duration_s']:.2f}",
+                      str(r.get("end_state") or ("(cut off)" if not r["complete"] else "-")),
+                      str(r.get("fault") or ""))
+        console.print(t)
+
+    emit(args, {"state_dir": str(sd), "runs": runs}, render)
+    return 0
+
+
+def _resolve_run(sd: Path, run: str) -> str:
+    if run == "last":
+        runs = recorder.list_runs(sd)
+        if not runs:
+            raise CommandError(f"no runs in {sd}")
+        return runs[-1]["id"]
+    return run
+
+
+def _export(args: argparse.Namespace) -> int:
+    sd = _state_dir(args)
+    rid = _resolve_run(sd, args.run)
+    try:
+        path = recorder.export_run(sd, rid, args.format, args.out)
+    except recorder.RunNotFound as exc:
+        raise CommandError(str(exc)) from None
+    except OSError as exc:
+        raise CommandError(f"cannot write {args.out or 'the export'}: {exc}") from None
+    emit(args, {"run": rid, "format": args.format, "path": str(path)},
+         lambda: console.print(f"wrote {path}"))
+    return 0
+
+
+def plot_recorded_run(state_dir: Path, run_id: str, out: Path | None = None) -> Path:
+    """Write the PNG of a recorded run (pam_rt.control.plot); returns its path."""
+    try:
+        from pam_rt.control.plot import plot_run
+    except ImportError as exc:
+        raise CommandError(f"plotting is not available: {exc}") from None
+    try:
+        header, d = recorder.load_run(state_dir, run_id)
+    except recorder.RunNotFound as exc:
+        raise CommandError(str(exc)) from None
+    if len(d) == 0:
+        raise CommandError(f"run {run_id} has no ticks")
+    png = Path(out) if out else recorder.runs_dir(state_dir) / run_id / f"{run_id}.png"
+    traj = header.get("trajectory") or {}
+    plot_run(png, d["t"] - d["t"][0], d["r"], d["rd"], d["theta"], d["omega"], d["p_demand"],
+             d["p"], d["u"], title=f"{run_id} ({traj.get('name', '')})")
+    return png
+
+
+def _plot(args: argparse.Namespace) -> int:
+    sd = _state_dir(args)
+    rid = _resolve_run(sd, args.run)
+    png = plot_recorded_run(sd, rid, args.out)
+    emit(args, {"run": rid, "path": str(png)}, lambda: console.print(f"wrote {png}"))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--state-dir", metavar="DIR",
+                   help="read runs from DIR directly (default: ask the daemon where they are)")
+    add_socket_flag(p)
+    add_json_flag(p)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("runs", help="list the recorded runs")
+    _common(p)
+    p.set_defaults(func=_runs)
+
+    p = sub.add_parser("export", help="export a run to CSV, NumPy .npz or MATLAB .mat")
+    p.add_argument("run", metavar="RUN", help="run id (see `pam-rt runs`) or 'last'")
+    p.add_argument("--format", choices=recorder.EXPORT_FORMATS, default="csv")
+    p.add_argument("--out", metavar="FILE", help="output file (default: inside the run directory)")
+    _common(p)
+    p.set_defaults(func=_export)
+
+    p = sub.add_parser("plot", help="plot a run (angle, velocity, pressure, valve) to PNG")
+    p.add_argument("run", metavar="RUN", help="run id or 'last'")
+    p.add_argument("--out", metavar="PNG")
+    _common(p)
+    p.set_defaults(func=_plot)
+
+

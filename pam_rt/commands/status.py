@@ -1,0 +1,91 @@
+"""``pam-rt status [--watch]``: the daemon's state, signals and loop timing."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+from rich.console import Group
+from rich.panel import Panel
+from rich.table import Table
+
+from pam_rt.commands._common import CommandError, add_json_flag, console, emit
+from pam_rt.commands.control_cmds import add_socket_flag, call, client
+from pam_rt.ipc import DaemonError
+
+#: ``--watch`` refresh interval, s.
+WATCH_INTERVAL_S = 0.2
+
+_STATE_STYLE = {"IDLE": "cyan", "HOLD": "green", "TRACKING": "bold green",
+                "STOPPING": "yellow", "FAULT": "bold white on red"}
+
+
+def _num(x: Any, fmt: str = ".3f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def render_status(st: dict[str, Any]) -> Group:
+    """A rich renderable of one ``status`` answer (used by ``status`` and ``demo``)."""
+    state = st.get("state", "?")
+    head = Table.grid(padding=(0, 2))
+    head.add_column(style="bold")
+    head.add_column()
+    head.add_row("state", f"[{_STATE_STYLE.get(state, '')}]{state}[/]")
+    if st.get("fault"):
+        head.add_row("fault", f"[red]{st['fault']}[/] {st.get('fault_reason') or ''}")
+    head.add_row("angle", f"{_num(st.get('angle_rad'))} rad")
+    head.add_row("reference", f"{_num(st.get('reference_rad'))} rad")
+    head.add_row("pressure", f"{_num(st.get('pressure_bar'))} bar")
+    head.add_row("valve", f"{_num(st.get('valve_V'))} V")
+    dur = st.get("traj_duration") or 0.0
+    if state in ("TRACKING", "STOPPING") and dur:
+        head.add_row("trajectory", f"{_num(st.get('traj_elapsed'), '.1f')} / {dur:.1f} s")
+    run = st.get("run")
+    if run:
+        head.add_row("recording", f"{run['id']} ({run['n_ticks']} ticks)")
+    rt = "[green]real-time[/]" if not st.get("rt_degraded") else (
+        f"[yellow]degraded[/] {st.get('rt_reasons') or ''}")
+    head.add_row("RT mode", rt)
+    head.add_row("backend", f"{st.get('backend')} ({st.get('clock') or '-'}), "
+                 f"{_num(st.get('rate_hz'), '.0f')} Hz, tick {st.get('tick')}")
+
+    tim = Table(title="loop timing (us)", title_justify="left", show_edge=False)
+    tim.add_column("")
+    for c in ("last", "max", "p50", "p99", "p99.9"):
+        tim.add_column(c, justify="right")
+    for name in ("period", "lateness", "exec"):
+        t = (st.get("timing") or {}).get(name) or {}
+        tim.add_row(name, *(_num(t.get(k), ".1f") for k in ("last", "max", "p50", "p99", "p999")))
+    counts = Table.grid(padding=(0, 2))
+    counts.add_row("overruns", str(st.get("overruns")), "missed slots", str(st.get("missed_slots")),
+                   "ring overflows", str(st.get("ring_overflows")))
+    return Group(Panel(head, title="pam-rt", expand=False), tim, counts)
+
+
+def _status(args: argparse.Namespace) -> int:
+    if not args.watch:
+        st = call(args, "status")
+        emit(args, st, lambda: console.print(render_status(st)))
+        return 0
+    from rich.live import Live
+
+    with client(args) as c, Live(console=console, refresh_per_second=10) as live:
+        while True:
+            try:
+                st = c.request("status")
+            except DaemonError as exc:
+                raise CommandError(f"{exc.code}: {exc.message}") from None
+            if args.json:
+                emit(args, st)
+            else:
+                live.update(render_status(st))
+            time.sleep(WATCH_INTERVAL_S)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("status", help="daemon state, angle, pressure, valve and loop timing")
+    p.add_argument("--watch", action="store_true", help="live dashboard until Ctrl-C")
+    add_socket_flag(p)
+    add_json_flag(p)
+    p.set_defaults(func=_status)
