@@ -1,18 +1,126 @@
-"""Schema of the ``hal.daqmx:`` section of config/rig.yaml (NI cDAQ-9178 + 9269 + 9205)."""
+"""Schema of the ``hal.daqmx:`` section of config/rig.yaml (NI cDAQ-9178 + 9269 + 9205).
+
+Names are NI-DAQmx device names as NI MAX / ``nilsdev`` shows them: the chassis
+(``cDAQ1``), its modules (``cDAQ1Mod<slot>``) and physical channels
+(``cDAQ1Mod2/ai0``). Voltages in V, times in s.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 from pam_rt.config import spec
+
+#: NI 9205 input terminal configurations (NI-DAQmx ``TerminalConfiguration`` names).
+TerminalConfig = Literal["RSE", "NRSE", "DIFF"]
+
+
+@dataclass(frozen=True)
+class ModuleSettings:
+    """One C Series module and where it must sit."""
+
+    #: NI-DAQmx device name of the module, e.g. "cDAQ1Mod1".
+    device: str = spec(min_len=1)
+    #: Product type NI-DAQmx reports for it, e.g. "NI 9269".
+    product_type: str = spec(min_len=1)
+    #: Chassis slot (1..8 on a cDAQ-9178).
+    slot: int = spec(ge=1, le=8)
+
+
+@dataclass(frozen=True)
+class AiChannelSettings:
+    """An NI 9205 voltage input. ``min_V..max_V`` is the expected signal range: NI-DAQmx
+    picks the smallest hardware range (+-0.2/1/5/10 V) that covers it."""
+
+    physical_channel: str = spec(min_len=1)
+    terminal_config: TerminalConfig = "RSE"
+    min_V: float = spec(default=0.0, ge=-10.0, le=10.0)
+    max_V: float = spec(default=10.0, ge=-10.0, le=10.0)
+
+    def __post_init__(self) -> None:
+        if not self.min_V < self.max_V:
+            raise ValueError(f"min_V must be < max_V, got {self.min_V} >= {self.max_V}")
+
+
+@dataclass(frozen=True)
+class AoChannelSettings:
+    """The NI 9269 output driving the MPYE valve. The channel itself is limited to
+    ``min_V..max_V`` (NI-DAQmx rejects writes outside it); the MPYE takes 0..10 V."""
+
+    physical_channel: str = spec(min_len=1)
+    min_V: float = spec(default=0.0, ge=0.0, le=10.0)
+    max_V: float = spec(default=10.0, ge=0.0, le=10.0)
+
+    def __post_init__(self) -> None:
+        if not self.min_V < self.max_V:
+            raise ValueError(f"min_V must be < max_V, got {self.min_V} >= {self.max_V}")
+
+
+@dataclass(frozen=True)
+class HwCheckSettings:
+    """How ``pam-rt hw-check`` measures the round trip and picks a loop rate."""
+
+    #: Read+write cycles timed by default.
+    cycles: int = spec(default=1000, ge=10, le=1_000_000)
+    #: A rate is recommended only if the p99.9 round trip is at most this fraction of
+    #: its period (the rest is left for the controller, calibration and jitter).
+    margin_frac: float = spec(default=0.5, gt=0.0, le=1.0)
+    #: Loop rates to choose from, Hz (the highest that fits is recommended).
+    candidate_rates_hz: tuple[float, ...] = spec(
+        default=(1000.0, 500.0, 400.0, 250.0, 200.0, 100.0, 50.0), min_len=1, gt=0.0, le=10000.0
+    )
 
 
 @dataclass(frozen=True)
 class DaqmxSettings:
+    #: Chassis device name and the product type it must report.
     chassis: str = "cDAQ1"
-    ao_module: str = "cDAQ1Mod1"
-    ai_module: str = "cDAQ1Mod2"
-    valve_channel: str = "cDAQ1Mod1/ao0"
-    pressure_channel: str = "cDAQ1Mod2/ai0"
-    angle_channel: str = "cDAQ1Mod2/ai1"
+    chassis_product_type: str = "cDAQ-9178"
+    #: Analog-output module (valve) and analog-input module (transducers).
+    ao_module: ModuleSettings = field(
+        default_factory=lambda: ModuleSettings(device="cDAQ1Mod1", product_type="NI 9269", slot=1)
+    )
+    ai_module: ModuleSettings = field(
+        default_factory=lambda: ModuleSettings(device="cDAQ1Mod2", product_type="NI 9205", slot=2)
+    )
+    #: Valve command channel (NI 9269).
+    valve: AoChannelSettings = field(
+        default_factory=lambda: AoChannelSettings(physical_channel="cDAQ1Mod1/ao0")
+    )
+    #: Pressure and angle transducers (NI 9205); read in this order into AI_PRESSURE,
+    #: AI_ANGLE by one task.
+    pressure: AiChannelSettings = field(
+        default_factory=lambda: AiChannelSettings(physical_channel="cDAQ1Mod2/ai0")
+    )
+    angle: AiChannelSettings = field(
+        default_factory=lambda: AiChannelSettings(physical_channel="cDAQ1Mod2/ai1")
+    )
+    #: Timeout of each per-tick read and write (a USB round trip is ~0.1-2 ms), s.
     timeout_s: float = spec(default=0.01, gt=0.0, le=10.0)
+    #: Timeout of the writes on the way out (close, fault, manager fallback), s.
+    safe_write_timeout_s: float = spec(default=0.5, gt=0.0, le=10.0)
+    #: ``reset()`` after a fault retries opening a lost or busy device this long (0 = one
+    #: attempt: reset is called from the control loop, which must not stall), s.
+    reconnect_timeout_s: float = spec(default=0.0, ge=0.0, le=60.0)
+    #: The manager's fallback ``open_safe_output`` retries a busy/lost device this long
+    #: (the dead control process's tasks take a moment to be released), s.
+    fallback_retry_s: float = spec(default=2.0, ge=0.0, le=60.0)
+    #: Pause between retries, s.
+    retry_interval_s: float = spec(default=0.05, gt=0.0, le=5.0)
+    hw_check: HwCheckSettings = field(default_factory=HwCheckSettings)
+
+    def __post_init__(self) -> None:
+        chans = [self.valve.physical_channel, self.pressure.physical_channel,
+                 self.angle.physical_channel]
+        if len(set(chans)) != len(chans):
+            raise ValueError(f"physical channels must be distinct, got {chans}")
+        for what, chan, mod in (
+            ("valve", self.valve.physical_channel, self.ao_module),
+            ("pressure", self.pressure.physical_channel, self.ai_module),
+            ("angle", self.angle.physical_channel, self.ai_module),
+        ):
+            if chan.split("/", 1)[0] != mod.device:
+                raise ValueError(
+                    f"{what}.physical_channel {chan!r} is not on module {mod.device!r}"
+                )

@@ -1,0 +1,96 @@
+# pam_rt daemon configuration: the real rig (NI cDAQ-9178, NI 9269 valve output in slot 1,
+# NI 9205 transducer inputs in slot 2, FESTO MPYE valve, DMSP-20 muscle).
+# Loaded by pam_rt.settings.load_settings (schema: pam_rt/settings.py; hal.daqmx:
+# pam_rt/hal/daqmx_settings.py). Relative paths resolve against the repository root.
+# Units are in the key names: rad (0 = horizontal, positive up), bar gauge, V, s, Hz, us.
+#
+# Before the first run on a new PC: `pam-rt hw-check --config config/rig.yaml` (devices,
+# slots, one reading of each sensor, read+write round-trip percentiles and the highest
+# loop rate that leaves margin), then `pam-rt calibrate sensors`.
+
+calibration_dir: calibration      # muscle/valve/sensors/mechanism.yaml of this rig
+
+loop:
+  # Software-timed loop: every tick is one USB round trip for the read and one for the
+  # write (C Series modules have no hardware-timed single point). Expected 0.2-2 ms per
+  # read+write; 250 Hz (4 ms) keeps the p99.9 round trip under half the period with a
+  # 2 ms worst case. Re-measure with `pam-rt hw-check` and change it here: the
+  # controller's sample time must equal 1/rate_hz (a 250 Hz controller is required).
+  rate_hz: 250.0
+  spin_us: 0.0                    # busy-wait this long before each deadline (0 = sleep only), us
+  late_policy: skip               # missed slots are skipped and counted, never caught up
+  overrun_budget: 5               # consecutive overruns -> safe stop (FAULT)
+  grace_s: 1.0                    # start-up grace: overruns counted but not charged, s
+  ring_capacity: 65536            # telemetry ring, records (262 s at 250 Hz)
+  hist_bin_us: 5.0                # timing histogram bin width, us
+  hist_bins: 4000                 # bins (20 ms range; the exact max is kept separately)
+  status_every_ticks: 5           # status block refresh, ticks (20 ms at 250 Hz)
+
+rt:
+  priority: 80                    # SCHED_FIFO priority of the control process (0 = don't)
+  cpu: null                       # pin to this CPU (null = no pinning); isolate one on the rig PC
+  mlock: true                     # mlockall(MCL_CURRENT|MCL_FUTURE)
+  gc_freeze: true                 # gc.freeze() + gc.disable() before the loop
+  lock_required: false            # false: run degraded (and say so) when the OS refuses
+
+safety:
+  angle_min_rad: 0.05             # soft limits inside 0..pi/2; STOPPING ramps down to min
+  angle_max_rad: 1.45
+  angle_margin_rad: 0.1           # measured angle beyond max + margin -> FAULT
+  pressure_max_bar: 5.0           # measured pressure above this -> FAULT, bar gauge
+  tracking_error_max_rad: 0.5     # |r - theta| while TRACKING above this -> FAULT
+  stop_speed_rad_s: 0.3           # STOPPING ramp speed
+  stop_vent_s: 0.5                # vent at the safe voltage this long, then IDLE
+  stop_timeout_s: 15.0            # STOPPING unfinished after this long -> IDLE (safe) anyway
+
+control:
+  controller: config/controllers/paper_M8_250hz.yaml   # designed for Ts = 4 ms (rate_hz above)
+  model_set: calibration/model_set.yaml
+  outer: hinf                     # hinf | pid
+  feedforward: none               # none | nominal | scheduled
+  pressure_min_bar: 0.0           # outer-loop pressure demand limits (anti-windup), bar gauge
+  pressure_max_bar: 4.0
+
+hal:
+  backend: daqmx                  # sim | daqmx
+  daqmx:
+    chassis: cDAQ1                # NI-DAQmx device name of the chassis (NI MAX / nilsdev)
+    chassis_product_type: cDAQ-9178
+    ao_module:                    # valve command output
+      device: cDAQ1Mod1
+      product_type: NI 9269
+      slot: 1
+    ai_module:                    # transducer inputs
+      device: cDAQ1Mod2
+      product_type: NI 9205
+      slot: 2
+    valve:                        # MPYE set-point input, 0..10 V (5 V = centre)
+      physical_channel: cDAQ1Mod1/ao0
+      min_V: 0.0                  # the channel itself refuses values outside min..max, V
+      max_V: 10.0
+    pressure:                     # SMC pressure transducer, 1-5 V (calibration/sensors.yaml)
+      physical_channel: cDAQ1Mod2/ai0
+      terminal_config: RSE        # RSE | NRSE | DIFF (DIFF pairs ai0 with ai8)
+      min_V: 0.0                  # expected signal range: DAQmx picks the +-10 V range, V
+      max_V: 10.0
+    angle:                        # potentiometer on 10 V reference
+      physical_channel: cDAQ1Mod2/ai1
+      terminal_config: RSE
+      min_V: 0.0
+      max_V: 10.0
+    timeout_s: 0.01               # per-tick read and write timeout, s
+    safe_write_timeout_s: 0.5     # timeout of the safe writes on close/fault/fallback, s
+    reconnect_timeout_s: 0.0      # reset() retries a lost/busy device this long (0 = once), s
+    fallback_retry_s: 2.0         # manager's fallback safe write retries this long, s
+    retry_interval_s: 0.05        # pause between retries, s
+    hw_check:
+      cycles: 1000                # read+write cycles timed by `pam-rt hw-check`
+      margin_frac: 0.5            # recommend a rate only if p99.9 round trip <= this x period
+      candidate_rates_hz: [1000.0, 500.0, 400.0, 250.0, 200.0, 100.0, 50.0]
+
+daemon:
+  socket: ""                      # "" = $RUNTIME_DIRECTORY/pam-rt.sock, else /run/pam-rt/pam-rt.sock
+  state_dir: ""                   # "" = $STATE_DIRECTORY, else /var/lib/pam-rt
+  allowed_users: []
+  allowed_groups: [pam-rt]
+  max_message_bytes: 65536

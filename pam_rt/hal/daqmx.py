@@ -1,0 +1,434 @@
+"""The NI-DAQmx backend: cDAQ-9178 chassis, NI 9269 (valve) and NI 9205 (transducers).
+
+Built against nidaqmx 1.7.0 (pinned in pyproject.toml; the tests replace its private
+interpreter). Two tasks, both on-demand (software-timed: no sample clock is configured,
+C Series modules support neither hardware-timed single point nor
+WaitForNextSampleClock):
+
+* output task: the valve channel, limited to ``0..10 V`` in the channel itself
+  (``min_val``/``max_val``) and to the valve's ``command.min_V..max_V`` by clamping;
+  written through an ``AnalogSingleChannelWriter(auto_start=False)``, started once on
+  open so a tick is one driver call;
+* input task: pressure then angle (so the read fills ``out[AI_PRESSURE]``,
+  ``out[AI_ANGLE]``), terminal configuration and range per channel from
+  :class:`~pam_rt.hal.daqmx_settings.DaqmxSettings`, read through an
+  ``AnalogMultiChannelReader`` into a preallocated buffer with
+  ``verify_array_shape=False`` (one driver call per tick).
+
+Safety (the USB chassis has no output watchdog: the NI 9269 holds its last value if the
+host dies):
+
+* ``open()`` writes the safe voltage before anything else: the first write (with an
+  implicit start) goes out before the output task is started for the loop and before
+  the input task exists;
+* ``close()`` writes the safe voltage (best effort), stops and clears both tasks;
+* any NI-DAQmx error in ``read``/``write`` attempts a safe write, latches and raises
+  :class:`HalFault` (code = NI-DAQmx error code); later ``read``s re-raise it, later
+  ``write``s are refused except of the safe voltage; ``reset()`` closes, rebuilds tasks,
+  reader and writer, and writes the safe voltage again;
+* ``Device.reset_device()`` is never called: it drives C Series outputs to 0 V, a
+  full-flow end position of the MPYE.
+
+The manager's fallback when the control process dies is :func:`open_safe_output`.
+NI-DAQmx warnings (``DaqWarning``) go to the ``logging`` module, not to stderr.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+
+import nidaqmx
+import numpy as np
+from nidaqmx.constants import TerminalConfiguration, VoltageUnits
+from nidaqmx.errors import (
+    DaqError,
+    DaqNotFoundError,
+    DaqNotSupportedError,
+    DaqResourceWarning,
+    DaqWarning,
+)
+from nidaqmx.stream_readers import AnalogMultiChannelReader
+from nidaqmx.stream_writers import AnalogSingleChannelWriter
+
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError, HalFault
+from pam_rt.hal.daqmx_settings import DaqmxSettings
+from pam_rt.twin.params import ValveParams
+
+__all__ = [
+    "DaqmxHal",
+    "open_safe_output",
+    "route_daq_warnings",
+    "describe_daq_error",
+    "driver_missing_message",
+    "DEVICE_LOST_CODES",
+    "BUSY_CODES",
+]
+
+log = logging.getLogger("pam_rt.hal.daqmx")
+
+#: NI-DAQmx errors meaning the device or its USB link went away (see reference/daqmx.md):
+#: DEV_CANNOT_BE_ACCESSED, PAL_TRANSFER_ABORTED, DEVICE_REMOVED, PAL_USB_TRANSACTION_ERROR,
+#: DEVICE_NOT_USABLE_UNTIL_USB_REPLUG.
+DEVICE_LOST_CODES = frozenset({-201003, -50405, -200045, -50808, -201190})
+#: Errors meaning another task or process holds the device: PAL_RESOURCE_RESERVED,
+#: RESOURCE_ALREADY_RESERVED.
+BUSY_CODES = frozenset({-50103, -200022})
+#: Worth retrying when (re)opening: the device may come back or be released.
+RETRYABLE_CODES = DEVICE_LOST_CODES | BUSY_CODES
+#: CANNOT_WRITE_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING.
+_NOT_RUNNING = -200846
+
+#: The channel names inside the tasks (shown by NI-DAQmx in its error messages).
+_VALVE_CHAN = "valve"
+_AI_CHANS = ((AI_PRESSURE, "pressure"), (AI_ANGLE, "angle"))
+
+
+# --------------------------------------------------------------------------- messages
+
+
+def driver_missing_message(exc: BaseException | None = None) -> str:
+    """One line: what is missing and how to install it."""
+    if isinstance(exc, DaqNotSupportedError):
+        return f"NI-DAQmx is not supported on this platform ({exc}); use the simulated rig"
+    return (
+        "NI-DAQmx driver not found (the nidaqmx Python package is installed, the NI-DAQmx "
+        "C library is not): install it with 'python -m nidaqmx installdriver' "
+        "(Linux: Ubuntu 22.04/24.04, RHEL 9/10 or openSUSE; reboot afterwards), "
+        "or run against the simulated rig (config/sim.yaml)"
+    )
+
+
+def _first_line(exc: BaseException) -> str:
+    for line in str(exc).splitlines():
+        line = line.strip()
+        if line:
+            return line
+    return type(exc).__name__
+
+
+def describe_daq_error(exc: DaqError, during: str) -> str:
+    """One clear line for an NI-DAQmx error, naming the likely cause where known."""
+    code = exc.error_code
+    name = exc.error_type.name
+    first = _first_line(exc)
+    if code in DEVICE_LOST_CODES:
+        return (
+            f"NI-DAQmx device lost during {during} (error {code} {name}): {first} "
+            "Check the USB cable, the chassis power and USB autosuspend"
+        )
+    if code in BUSY_CODES:
+        return (
+            f"NI-DAQmx device busy during {during} (error {code} {name}): another process "
+            "holds the device (another pam-rt daemon, an NI MAX test panel, a script); "
+            "stop it and retry"
+        )
+    return f"NI-DAQmx error {code} ({name}) during {during}: {first}"
+
+
+def _hal_error(exc: BaseException, during: str) -> HalError:
+    if isinstance(exc, DaqNotFoundError | DaqNotSupportedError):
+        return HalError(driver_missing_message(exc))
+    if isinstance(exc, DaqError):
+        return HalError(describe_daq_error(exc, during), exc.error_code)
+    raise TypeError(f"not an NI-DAQmx error: {exc!r}")
+
+
+# --------------------------------------------------------------------------- warnings
+
+
+def route_daq_warnings() -> None:
+    """Send nidaqmx's ``DaqWarning``/``DaqResourceWarning`` to logging, not stderr.
+
+    nidaqmx emits driver warnings with ``warnings.warn`` (and sets them to "always").
+    This wraps ``warnings.showwarning`` once per process; other warnings pass through.
+    """
+    current = warnings.showwarning
+    if getattr(current, "_pam_rt_daq", False):
+        return
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DaqWarning | DaqResourceWarning):
+            code = getattr(message, "error_code", None)
+            log.warning("NI-DAQmx warning %s: %s", code, " ".join(str(message).split()))
+            return
+        current(message, category, filename, lineno, file, line)
+
+    showwarning._pam_rt_daq = True  # type: ignore[attr-defined]
+    warnings.showwarning = showwarning
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _valve_limits(settings: DaqmxSettings, valve: ValveParams) -> tuple[float, float]:
+    lo = max(settings.valve.min_V, valve.command.min_V)
+    hi = min(settings.valve.max_V, valve.command.max_V)
+    if not lo < hi:
+        raise HalError(
+            f"valve limits do not overlap: hal.daqmx.valve {settings.valve.min_V}.."
+            f"{settings.valve.max_V} V, valve.yaml command {valve.command.min_V}.."
+            f"{valve.command.max_V} V"
+        )
+    if not lo <= valve.safe_voltage_V <= hi:
+        raise HalError(
+            f"valve safe_voltage_V {valve.safe_voltage_V} V is outside the output channel "
+            f"limits {lo}..{hi} V (hal.daqmx.valve)"
+        )
+    return lo, hi
+
+
+def _add_valve_channel(task: nidaqmx.Task, settings: DaqmxSettings) -> None:
+    task.ao_channels.add_ao_voltage_chan(
+        settings.valve.physical_channel,
+        _VALVE_CHAN,
+        min_val=settings.valve.min_V,
+        max_val=settings.valve.max_V,
+        units=VoltageUnits.VOLTS,
+    )
+
+
+def _close_quietly(task: nidaqmx.Task | None, what: str) -> None:
+    if task is None:
+        return
+    try:
+        task.close()
+    except Exception as exc:  # noqa: BLE001 - closing must go on whatever the driver says
+        log.warning("closing the %s task failed: %s", what, _first_line(exc))
+
+
+# --------------------------------------------------------------------------- the HAL
+
+
+class DaqmxHal(Hal):
+    """HAL over NI-DAQmx. ``DaqmxHal(settings, valve)`` touches nothing; ``open()``
+    acquires the hardware. Raises :class:`HalError` (not open / driver missing / busy /
+    misconfigured) and, during the loop, :class:`HalFault`.
+    """
+
+    name = "daqmx"
+
+    def __init__(self, settings: DaqmxSettings, valve: ValveParams) -> None:
+        super().__init__()
+        self.settings = settings
+        self.valve = valve
+        self.safe_voltage = float(valve.safe_voltage_V)
+        self._lo, self._hi = _valve_limits(settings, valve)
+        self._timeout_s = float(settings.timeout_s)
+        self._safe_timeout_s = float(settings.safe_write_timeout_s)
+        #: Driver-facing buffer (contiguous float64, one sample per channel).
+        self._buf = np.zeros(N_AI, dtype=np.float64)
+        self._ao_task: nidaqmx.Task | None = None
+        self._ai_task: nidaqmx.Task | None = None
+        self._writer: AnalogSingleChannelWriter | None = None
+        self._reader: AnalogMultiChannelReader | None = None
+        self._ao_running = False
+        self._ai_running = False
+        #: The latched fault (None while healthy).
+        self.fault: HalFault | None = None
+
+    # -------------------------------------------------------------- lifecycle
+    def open(self) -> None:
+        """Create both tasks, write the safe voltage first, start them.
+
+        Raises :class:`HalError` with one clear line (driver missing, device busy,
+        device or channel not found ...); whatever was created is released again and the
+        safe write attempted.
+        """
+        if self._open:
+            return
+        route_daq_warnings()
+        try:
+            self._build()
+        except (DaqError, DaqNotFoundError, DaqNotSupportedError) as exc:
+            self._teardown()
+            raise _hal_error(exc, "open") from exc
+        except BaseException:
+            self._teardown()
+            raise
+        self.fault = None
+        self._open = True
+
+    def _build(self) -> None:
+        s = self.settings
+        ao = nidaqmx.Task()
+        self._ao_task = ao
+        _add_valve_channel(ao, s)
+        writer = AnalogSingleChannelWriter(ao.out_stream, auto_start=True)
+        self._writer = writer
+        # The valve's first value is the safe one, before anything else moves. A write
+        # with auto_start=False to a stopped on-demand task is an error (-200846), so
+        # this one starts and stops the task itself.
+        writer.write_one_sample(self.safe_voltage, self._safe_timeout_s)
+        self.last_written = self.safe_voltage
+        writer.auto_start = False
+        ao.start()
+        self._ao_running = True
+
+        ai = nidaqmx.Task()
+        self._ai_task = ai
+        for _index, chan_name in sorted(_AI_CHANS):
+            ch = getattr(s, chan_name)
+            ai.ai_channels.add_ai_voltage_chan(
+                ch.physical_channel,
+                chan_name,
+                terminal_config=TerminalConfiguration[ch.terminal_config],
+                min_val=ch.min_V,
+                max_val=ch.max_V,
+                units=VoltageUnits.VOLTS,
+            )
+        reader = AnalogMultiChannelReader(ai.in_stream)
+        reader.verify_array_shape = False
+        self._reader = reader
+        ai.start()
+        self._ai_running = True
+
+    def close(self) -> None:
+        """Safe write (best effort), stop both tasks, clear them. Idempotent, never raises
+        for hardware that is already gone."""
+        self._teardown()
+        self._open = False
+
+    def _teardown(self) -> None:
+        if self._ao_task is None and self._ai_task is None:
+            return
+        self._safe_write_out()
+        for task, running, what in (
+            (self._ai_task, self._ai_running, "input"),
+            (self._ao_task, self._ao_running, "output"),
+        ):
+            if task is not None and running:
+                try:
+                    task.stop()
+                except Exception as exc:  # noqa: BLE001
+                    log.warning("stopping the %s task failed: %s", what, _first_line(exc))
+        _close_quietly(self._ai_task, "input")
+        _close_quietly(self._ao_task, "output")
+        self._ai_task = self._ao_task = None
+        self._reader = self._writer = None
+        self._ai_running = self._ao_running = False
+
+    def _safe_write_out(self) -> bool:
+        """Write the safe voltage on the way out; returns whether it went through."""
+        writer = self._writer
+        if writer is None:
+            return False
+        try:
+            writer.auto_start = not self._ao_running
+            writer.write_one_sample(self.safe_voltage, self._safe_timeout_s)
+            self.last_written = self.safe_voltage
+            return True
+        except Exception as exc:  # noqa: BLE001 - the safe path must not throw
+            log.error("safe write of %.3f V failed: %s", self.safe_voltage, _first_line(exc))
+            return False
+        finally:
+            writer.auto_start = False
+
+    def reset(self) -> None:
+        """Recover after a fault: close, rebuild tasks/reader/writer, write safe again.
+
+        Retries a lost or busy device for ``reconnect_timeout_s``; raises
+        :class:`HalError` if the device does not come back.
+        """
+        self.close()
+        deadline = time.monotonic() + self.settings.reconnect_timeout_s
+        while True:
+            try:
+                self.open()
+                return
+            except HalError as exc:
+                if exc.code in RETRYABLE_CODES and time.monotonic() < deadline:
+                    time.sleep(self.settings.retry_interval_s)
+                    continue
+                raise
+
+    # -------------------------------------------------------------- per tick
+    def read(self, out: np.ndarray) -> None:
+        """Fill ``out[AI_PRESSURE]``, ``out[AI_ANGLE]`` with volts (one driver call)."""
+        if self.fault is not None:
+            raise self.fault
+        reader = self._reader
+        if reader is None:
+            raise HalError("DaqmxHal.read: the backend is not open")
+        buf = self._buf
+        try:
+            reader.read_one_sample(buf, self._timeout_s)
+        except DaqError as exc:
+            self._on_fault(exc, "read")
+        out[AI_PRESSURE] = buf[AI_PRESSURE]
+        out[AI_ANGLE] = buf[AI_ANGLE]
+
+    def write(self, volts: float) -> None:
+        """Command the valve, clamped to ``min..max`` V; NaN writes the safe voltage.
+
+        After a fault only the safe voltage is accepted (anything else re-raises the
+        latched :class:`HalFault`).
+        """
+        v = float(volts)
+        if v != v:  # NaN never reaches the valve
+            v = self.safe_voltage
+        elif v < self._lo:
+            v = self._lo
+        elif v > self._hi:
+            v = self._hi
+        if self.fault is not None and v != self.safe_voltage:
+            raise self.fault
+        writer = self._writer
+        if writer is None:
+            raise HalError("DaqmxHal.write: the backend is not open")
+        try:
+            writer.write_one_sample(v, self._timeout_s)
+        except DaqError as exc:
+            self._on_fault(exc, "write")
+        self.last_written = v
+
+    def _on_fault(self, exc: DaqError, where: str) -> None:
+        """Attempt the safe write, latch and raise the fault (never returns)."""
+        fault = HalFault(describe_daq_error(exc, f"the loop ({where})"), exc.error_code)
+        self.fault = fault
+        writer = self._writer
+        if writer is not None:
+            try:
+                writer.write_one_sample(self.safe_voltage, self._safe_timeout_s)
+                self.last_written = self.safe_voltage
+            except Exception:  # noqa: BLE001 - device is likely gone; the fault says so
+                pass
+        raise fault from exc
+
+
+# --------------------------------------------------------------------------- fallback
+
+
+def open_safe_output(settings: DaqmxSettings, valve: ValveParams) -> None:
+    """Drive the valve to its safe voltage from a fresh process-local task.
+
+    The manager calls this when the control process dies: the USB chassis has no output
+    watchdog, so the NI 9269 would hold the dead loop's last command. Opens its own
+    on-demand output task on ``settings.valve.physical_channel``, writes
+    ``valve.safe_voltage_V`` (auto-start), clears the task (the output keeps the value).
+    Retries a busy or lost device for ``settings.fallback_retry_s`` (the dead process's
+    reservation takes a moment to be released). Never resets the device.
+
+    Raises :class:`HalError` (one line, NI-DAQmx code when there is one) if it could not.
+    """
+    route_daq_warnings()
+    _valve_limits(settings, valve)
+    deadline = time.monotonic() + settings.fallback_retry_s
+    while True:
+        task = None
+        try:
+            task = nidaqmx.Task()
+            _add_valve_channel(task, settings)
+            writer = AnalogSingleChannelWriter(task.out_stream, auto_start=True)
+            writer.write_one_sample(float(valve.safe_voltage_V), settings.safe_write_timeout_s)
+            return
+        except DaqError as exc:
+            if exc.error_code in RETRYABLE_CODES and time.monotonic() < deadline:
+                time.sleep(settings.retry_interval_s)
+                continue
+            raise _hal_error(exc, "the fallback safe write") from exc
+        except (DaqNotFoundError, DaqNotSupportedError) as exc:
+            raise _hal_error(exc, "the fallback safe write") from exc
+        finally:
+            _close_quietly(task, "fallback output")
