@@ -1,0 +1,169 @@
+"""Real-time set-up of the control process: SCHED_FIFO, mlockall, CPU affinity, gc.
+
+:func:`apply_rt` is called once, after everything the loop needs is built and just before
+the loop starts. What the OS refuses is reported (``RtReport.degraded`` with reasons,
+printed on stderr, which systemd puts in the journal, and published in the status block);
+it is fatal only with ``lock_required: true``. :func:`revert_rt` undoes it for callers
+that keep running afterwards (benchmarks, tests).
+
+Measured effect on this kind of machine: ../shared/reference/realtime.md (FIFO is what
+holds the loop under load; mlockall avoids page-fault stalls; a full gc can take 50 ms).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+from dataclasses import dataclass, field
+
+from pam_rt.settings import RtSettings
+
+__all__ = ["RtReport", "RtError", "apply_rt", "revert_rt"]
+
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+_PR_SET_TIMERSLACK = 29
+#: Timer slack for the loop thread, ns (the kernel default is 50 us; FIFO ignores it).
+_TIMERSLACK_NS = 1
+
+
+class RtError(RuntimeError):
+    """RT set-up was refused and ``lock_required`` is set."""
+
+
+@dataclass
+class RtReport:
+    """What :func:`apply_rt` achieved."""
+
+    degraded: bool = False
+    reasons: list[str] = field(default_factory=list)
+    fifo: bool = False
+    priority: int = 0
+    mlock: bool = False
+    affinity: list[int] | None = None
+    gc_frozen: bool = False
+    #: For revert_rt.
+    _old_policy: int | None = None
+    _old_param: int = 0
+    _old_affinity: set[int] | None = None
+
+    def summary(self) -> str:
+        parts = [
+            f"SCHED_FIFO {self.priority}" if self.fifo else "default scheduler",
+            "mlockall" if self.mlock else "memory not locked",
+            f"CPU {','.join(map(str, self.affinity))}" if self.affinity else "any CPU",
+        ]
+        s = ", ".join(parts)
+        if self.degraded:
+            s += " -- DEGRADED: " + "; ".join(self.reasons)
+        return s
+
+    def as_dict(self) -> dict:
+        return {
+            "degraded": self.degraded,
+            "reasons": list(self.reasons),
+            "fifo": self.fifo,
+            "priority": self.priority,
+            "mlock": self.mlock,
+            "affinity": self.affinity,
+            "gc_frozen": self.gc_frozen,
+        }
+
+
+def _libc():
+    name = ctypes.util.find_library("c") or "libc.so.6"
+    return ctypes.CDLL(name, use_errno=True)
+
+
+def apply_rt(settings: RtSettings, *, announce: bool = True) -> RtReport:
+    """Apply the RT settings to the calling process; see the module docstring.
+
+    Raises :class:`RtError` if something was refused and ``settings.lock_required``.
+    """
+    rep = RtReport()
+    try:
+        libc = _libc()
+    except OSError as exc:  # pragma: no cover - no libc
+        libc = None
+        rep.reasons.append(f"libc not loadable: {exc}")
+
+    if libc is not None:
+        try:
+            libc.prctl(_PR_SET_TIMERSLACK, _TIMERSLACK_NS, 0, 0, 0)
+        except Exception:  # noqa: BLE001 - slack is a nicety
+            pass
+
+    if settings.cpu is not None:
+        try:
+            rep._old_affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {settings.cpu})
+            rep.affinity = sorted(os.sched_getaffinity(0))
+        except (OSError, ValueError) as exc:
+            rep.reasons.append(f"CPU affinity {settings.cpu} refused: {exc}")
+
+    if settings.mlock:
+        if libc is not None:
+            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+                rep.mlock = True
+            else:
+                err = ctypes.get_errno()
+                rep.reasons.append(
+                    f"mlockall refused: {os.strerror(err)} (raise LimitMEMLOCK / ulimit -l)"
+                )
+
+    if settings.priority > 0:
+        try:
+            rep._old_policy = os.sched_getscheduler(0)
+            rep._old_param = os.sched_getparam(0).sched_priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
+            rep.fifo = True
+            rep.priority = settings.priority
+        except (PermissionError, OSError) as exc:
+            rep._old_policy = None
+            rep.reasons.append(
+                f"SCHED_FIFO {settings.priority} refused: {exc.strerror or exc} "
+                "(raise LimitRTPRIO / ulimit -r)"
+            )
+
+    if settings.gc_freeze:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        rep.gc_frozen = True
+
+    rep.degraded = bool(rep.reasons)
+    if announce:
+        level = "WARNING" if rep.degraded else "info"
+        print(f"pam-rt control[{os.getpid()}] {level}: RT {rep.summary()}", file=sys.stderr)
+    if rep.degraded and settings.lock_required:
+        revert_rt(rep)
+        raise RtError("real-time set-up refused (rt.lock_required): " + "; ".join(rep.reasons))
+    return rep
+
+
+def revert_rt(rep: RtReport) -> None:
+    """Undo :func:`apply_rt` (scheduler, memory lock, affinity, gc) as far as possible."""
+    if rep.fifo and rep._old_policy is not None:
+        try:
+            os.sched_setscheduler(0, rep._old_policy, os.sched_param(rep._old_param))
+        except OSError:
+            pass
+        rep.fifo = False
+    if rep.mlock:
+        try:
+            _libc().munlockall()
+        except OSError:
+            pass
+        rep.mlock = False
+    if rep._old_affinity is not None:
+        try:
+            os.sched_setaffinity(0, rep._old_affinity)
+        except OSError:
+            pass
+    if rep.gc_frozen:
+        gc.enable()
+        gc.unfreeze()
+        rep.gc_frozen = False

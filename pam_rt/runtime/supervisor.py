@@ -1,0 +1,356 @@
+"""The safety supervisor: the loop's state machine, limits and latched faults.
+
+Pure logic (floats in, decisions out): no HAL, no processes, no allocation per tick
+except when a fault is latched (its reason text is formatted then, once).
+
+States (DESIGN.md)::
+
+    IDLE ──HOLD/START──► HOLD ──START──► TRACKING ──(end)──► HOLD
+      ▲                   │  ▲                │
+      │                   └──┴──STOP──► STOPPING ──(down, vented)──► IDLE
+      └──────────RESET──── FAULT ◄── any check fails (latched) ; ABORT -> IDLE
+
+- IDLE: safe valve voltage, no feedback.
+- HOLD: closed loop on a constant angle; entered bumplessly (``reset_pending`` tells the
+  loop to ``cascade.reset(theta, p)``); ``HOLD angle`` moves there with a cosine ramp at
+  ``stop_speed_rad_s`` so the reference never jumps.
+- TRACKING: a validated trajectory (anything with ``sample(t) -> (r, rd, rdd)`` and
+  ``duration_s``), time counted from the tick the command was taken; HOLD at its end.
+- STOPPING: cosine ramp from the current reference down to ``angle_min_rad``; once the
+  ramp is done and the joint is within ``angle_margin_rad`` of it (or after
+  ``stop_timeout_s``), the valve vents at the safe voltage for ``stop_vent_s``, then IDLE.
+- FAULT: safe output, latched with a :class:`Fault` code and reason until RESET.
+
+Checks every tick, in this order (first failure wins): sensor plausibility (raw volts
+outside the calibration window: a fault within one tick), pressure limit, angle limit,
+tracking error (closed-loop states), overrun budget (``overrun_budget`` consecutive
+overruns after the start-up ``grace_s``). HAL faults are reported by the loop through
+:meth:`Supervisor.fault`.
+
+Angles rad (0 = horizontal, positive up), pressures bar gauge, times s.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+from pam_rt.settings import LoopSettings, SafetySettings
+
+__all__ = ["State", "Fault", "FAULT_TEXT", "Supervisor"]
+
+
+class State(enum.IntEnum):
+    IDLE = 0
+    HOLD = 1
+    TRACKING = 2
+    STOPPING = 3
+    FAULT = 4
+
+
+class Fault(enum.IntEnum):
+    """Latched fault codes (0 = none). The manager uses CONTROL_LOST itself."""
+
+    NONE = 0
+    SENSOR_PRESSURE = 1
+    SENSOR_ANGLE = 2
+    PRESSURE_LIMIT = 3
+    ANGLE_LIMIT = 4
+    TRACKING_ERROR = 5
+    OVERRUN = 6
+    HAL = 7
+    EXCEPTION = 8
+    CONTROL_LOST = 9
+    STARTUP = 10
+
+
+#: One-line meaning of each fault code (the reason text adds the numbers).
+FAULT_TEXT = {
+    Fault.NONE: "no fault",
+    Fault.SENSOR_PRESSURE: "pressure transducer reading implausible",
+    Fault.SENSOR_ANGLE: "angle transducer reading implausible",
+    Fault.PRESSURE_LIMIT: "pressure above its limit",
+    Fault.ANGLE_LIMIT: "angle outside its soft limits",
+    Fault.TRACKING_ERROR: "tracking error too large",
+    Fault.OVERRUN: "overrun budget exhausted (loop missed consecutive deadlines)",
+    Fault.HAL: "hardware (HAL) fault",
+    Fault.EXCEPTION: "unexpected error in the control loop",
+    Fault.CONTROL_LOST: "control process died",
+    Fault.STARTUP: "control process could not start",
+}
+
+
+class Supervisor:
+    """State machine and safety checks of one loop.
+
+    Per tick: :meth:`update` (checks + state progression + reference), then read
+    ``closed_loop`` (run the cascade, else write the safe voltage), ``r``, ``rd``,
+    ``rdd`` and ``reset_pending`` (call ``cascade.reset`` and :meth:`clear_reset`).
+    Commands: :meth:`command_hold`, :meth:`command_start`, :meth:`command_stop`,
+    :meth:`command_abort`, :meth:`command_reset`; each returns ``(ok, message)``.
+    """
+
+    def __init__(
+        self,
+        safety: SafetySettings,
+        loop: LoopSettings,
+        plausible_p_V: tuple[float, float],
+        plausible_theta_V: tuple[float, float],
+    ):
+        self.safety = safety
+        self.overrun_budget = loop.overrun_budget
+        self.grace_s = loop.grace_s
+        self.p_lo_V, self.p_hi_V = (float(v) for v in plausible_p_V)
+        self.a_lo_V, self.a_hi_V = (float(v) for v in plausible_theta_V)
+        self.state = State.IDLE
+        self.fault_code = Fault.NONE
+        self.fault_reason = ""
+        self.fault_hal_code: int | None = None
+        #: Incremented on every latch (lets the loop republish the reason only then).
+        self.fault_count = 0
+        self.closed_loop = False
+        self.reset_pending = False
+        self.r = self.rd = self.rdd = 0.0
+        self.t_start = math.nan  # time of the first update (grace reference)
+        self.consecutive_overruns = 0
+        # reference generators
+        self._traj = None
+        self._traj_t0 = 0.0
+        self._ramp_a = self._ramp_b = 0.0
+        self._ramp_t0 = 0.0
+        self._ramp_d = 0.0
+        self._stop_t0 = 0.0
+        self._vent_t0 = math.nan
+        self._t = 0.0
+
+    # ------------------------------------------------------------ helpers
+    def _clamp(self, a: float) -> float:
+        s = self.safety
+        if a < s.angle_min_rad:
+            return s.angle_min_rad
+        return s.angle_max_rad if a > s.angle_max_rad else a
+
+    def _set_ramp(self, t: float, a: float, b: float) -> None:
+        """Cosine ramp a -> b with peak speed stop_speed_rad_s, starting at t."""
+        self._ramp_a = a
+        self._ramp_b = b
+        self._ramp_t0 = t
+        self._ramp_d = abs(b - a) * math.pi / (2.0 * self.safety.stop_speed_rad_s)
+
+    def _sample_ramp(self, t: float) -> bool:
+        """Reference from the ramp into r/rd/rdd; True once the ramp is complete."""
+        a, b, d = self._ramp_a, self._ramp_b, self._ramp_d
+        x = t - self._ramp_t0
+        if d <= 0.0 or x >= d:
+            self.r, self.rd, self.rdd = b, 0.0, 0.0
+            return True
+        if x <= 0.0:
+            self.r, self.rd, self.rdd = a, 0.0, 0.0
+            return False
+        w = math.pi / d
+        h = 0.5 * (b - a)
+        self.r = a + h * (1.0 - math.cos(w * x))
+        self.rd = h * w * math.sin(w * x)
+        self.rdd = h * w * w * math.cos(w * x)
+        return False
+
+    @property
+    def traj_elapsed(self) -> float:
+        return self._t - self._traj_t0 if self.state == State.TRACKING else 0.0
+
+    @property
+    def traj_duration(self) -> float:
+        return float(self._traj.duration_s) if self._traj is not None else 0.0
+
+    def clear_reset(self) -> None:
+        self.reset_pending = False
+
+    # ------------------------------------------------------------ faults
+    def fault(self, code: Fault, reason: str = "", hal_code: int | None = None) -> None:
+        """Latch a fault (the first one wins until RESET). Output goes safe."""
+        if self.state == State.FAULT:
+            return
+        self.state = State.FAULT
+        self.fault_code = Fault(code)
+        text = FAULT_TEXT[self.fault_code]
+        self.fault_reason = f"{text}: {reason}" if reason else text
+        self.fault_hal_code = hal_code
+        self.fault_count += 1
+        self.closed_loop = False
+        self.reset_pending = False
+        self._traj = None
+
+    # ------------------------------------------------------------ per tick
+    def update(
+        self, t: float, v_p: float, v_theta: float, theta: float, p: float, overrun: bool
+    ) -> State:
+        """One tick of supervision at loop time ``t`` [s].
+
+        ``v_p``/``v_theta`` raw transducer volts, ``theta`` [rad] and ``p`` [bar] their
+        calibrated values, ``overrun`` whether the previous tick missed a deadline.
+        """
+        self._t = t
+        if self.t_start != self.t_start:
+            self.t_start = t
+        if self.state == State.FAULT:
+            self.closed_loop = False
+            return self.state
+        s = self.safety
+        # 1. sensor plausibility (open wire, short, rail) -- before using the values
+        if not (self.p_lo_V <= v_p <= self.p_hi_V):
+            self.fault(
+                Fault.SENSOR_PRESSURE,
+                f"{v_p:.3f} V outside {self.p_lo_V:g}..{self.p_hi_V:g} V (open wire or short?)",
+            )
+            return self.state
+        if not (self.a_lo_V <= v_theta <= self.a_hi_V):
+            self.fault(
+                Fault.SENSOR_ANGLE,
+                f"{v_theta:.3f} V outside {self.a_lo_V:g}..{self.a_hi_V:g} V "
+                "(open wire or short?)",
+            )
+            return self.state
+        # 2. pressure limit
+        if p > s.pressure_max_bar:
+            self.fault(Fault.PRESSURE_LIMIT, f"{p:.3f} bar > {s.pressure_max_bar:g} bar")
+            return self.state
+        # 3. angle limits
+        if theta > s.angle_max_rad + s.angle_margin_rad:
+            self.fault(
+                Fault.ANGLE_LIMIT,
+                f"{theta:.3f} rad > {s.angle_max_rad:g} + {s.angle_margin_rad:g} rad",
+            )
+            return self.state
+        if self.state == State.TRACKING and theta < s.angle_min_rad - s.angle_margin_rad:
+            self.fault(
+                Fault.ANGLE_LIMIT,
+                f"{theta:.3f} rad < {s.angle_min_rad:g} - {s.angle_margin_rad:g} rad",
+            )
+            return self.state
+        # 4. overrun budget (after the start-up grace)
+        if overrun and t - self.t_start >= self.grace_s:
+            self.consecutive_overruns += 1
+            if self.consecutive_overruns >= self.overrun_budget:
+                self.fault(
+                    Fault.OVERRUN, f"{self.consecutive_overruns} consecutive overruns"
+                )
+                return self.state
+        else:
+            self.consecutive_overruns = 0
+        # 5. state progression and reference
+        st = self.state
+        if st == State.IDLE:
+            self.closed_loop = False
+            self.r = theta
+            self.rd = self.rdd = 0.0
+        elif st == State.HOLD:
+            self._sample_ramp(t)
+            self.closed_loop = True
+        elif st == State.TRACKING:
+            tr = self._traj
+            x = t - self._traj_t0
+            self.r, self.rd, self.rdd = tr.sample(x)
+            self.closed_loop = True
+            if x >= tr.duration_s:
+                self.state = State.HOLD
+                self._set_ramp(t, self.r, self.r)
+                self.rd = self.rdd = 0.0
+        elif st == State.STOPPING:
+            if self._vent_t0 != self._vent_t0:  # still ramping
+                done = self._sample_ramp(t)
+                self.closed_loop = True
+                near = abs(theta - s.angle_min_rad) <= s.angle_margin_rad
+                if (done and near) or t - self._stop_t0 >= s.stop_timeout_s:
+                    self._vent_t0 = t
+                    self.closed_loop = False
+            else:
+                self.closed_loop = False
+                if t - self._vent_t0 >= s.stop_vent_s:
+                    self.state = State.IDLE
+        # 6. tracking error (closed-loop states)
+        if self.closed_loop and abs(self.r - theta) > s.tracking_error_max_rad:
+            self.fault(
+                Fault.TRACKING_ERROR,
+                f"|r - theta| = |{self.r:.3f} - {theta:.3f}| rad > "
+                f"{s.tracking_error_max_rad:g} rad in {st.name}",
+            )
+        return self.state
+
+    # ------------------------------------------------------------ commands
+    def command_hold(self, t: float, theta: float, angle: float = math.nan) -> tuple[bool, str]:
+        """HOLD at ``angle`` (NaN: the measured angle, clamped into the soft limits)."""
+        s = self.safety
+        if self.state == State.FAULT:
+            return False, f"FAULT latched ({self.fault_reason}); reset first"
+        if angle == angle and not (s.angle_min_rad <= angle <= s.angle_max_rad):
+            return False, (
+                f"hold angle {angle:.4g} rad outside the soft limits "
+                f"{s.angle_min_rad:g}..{s.angle_max_rad:g} rad"
+            )
+        if self.state == State.IDLE or (self.state == State.STOPPING and not self.closed_loop):
+            self.reset_pending = True
+            start = theta  # the reference starts where the joint is: bumpless
+        else:
+            start = self.r
+        target = self._clamp(theta) if angle != angle else angle
+        self._traj = None
+        self._vent_t0 = math.nan
+        self._set_ramp(t, start, target)
+        self.state = State.HOLD
+        self.closed_loop = True
+        self._sample_ramp(t)
+        return True, f"holding {target:.4f} rad"
+
+    def command_start(self, t: float, theta: float, traj) -> tuple[bool, str]:
+        """TRACKING ``traj`` from now. Allowed in IDLE and HOLD."""
+        s = self.safety
+        if self.state == State.FAULT:
+            return False, f"FAULT latched ({self.fault_reason}); reset first"
+        if self.state not in (State.IDLE, State.HOLD):
+            return False, f"cannot start a trajectory in {self.state.name}; stop or hold first"
+        r0 = traj.sample(0.0)[0]
+        if abs(r0 - theta) > s.tracking_error_max_rad:
+            return False, (
+                f"trajectory starts at {r0:.4f} rad but the joint is at {theta:.4f} rad"
+            )
+        if self.state == State.IDLE:
+            self.reset_pending = True
+        self._traj = traj
+        self._traj_t0 = t
+        self._vent_t0 = math.nan
+        self.state = State.TRACKING
+        self.closed_loop = True
+        self.r, self.rd, self.rdd = traj.sample(0.0)
+        return True, f"tracking {traj.duration_s:.3f} s"
+
+    def command_stop(self, t: float, theta: float) -> tuple[bool, str]:
+        """Soft stop: ramp down to the lower soft limit, vent, IDLE."""
+        if self.state in (State.HOLD, State.TRACKING):
+            self._traj = None
+            self._set_ramp(t, self.r, self.safety.angle_min_rad)
+            self._stop_t0 = t
+            self._vent_t0 = math.nan
+            self.state = State.STOPPING
+            return True, "stopping"
+        return True, f"nothing to stop in {self.state.name}"
+
+    def command_abort(self) -> tuple[bool, str]:
+        """Immediate safe output: IDLE (a latched FAULT stays latched)."""
+        if self.state == State.FAULT:
+            return True, "FAULT latched; output already safe"
+        self.state = State.IDLE
+        self.closed_loop = False
+        self.reset_pending = False
+        self._traj = None
+        return True, "aborted: safe output"
+
+    def command_reset(self) -> tuple[bool, str]:
+        """Clear a latched FAULT (-> IDLE)."""
+        if self.state != State.FAULT:
+            return True, f"no fault to reset in {self.state.name}"
+        self.state = State.IDLE
+        self.fault_code = Fault.NONE
+        self.fault_reason = ""
+        self.fault_hal_code = None
+        self.consecutive_overruns = 0
+        return True, "fault cleared"
