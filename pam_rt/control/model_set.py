@@ -28,6 +28,8 @@ class LocalModel:
     p0: float | None = None
     #: Fit quality (variance accounted for, 0..1); None for published models.
     fit: float | None = None
+    #: Pressure sub-range the model was identified in, [low, high] bar gauge (optional).
+    p_bar: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         lo, hi = self.theta
@@ -53,9 +55,24 @@ class StaticMap:
 
 
 @dataclass(frozen=True)
+class Nominal:
+    """A published nominal model (overrides the computed midrange in the design)."""
+
+    j: float = spec(gt=0.0, unit="bar s^2/rad")
+    c: float = spec(gt=0.0, unit="bar s/rad")
+    k: float = spec(gt=0.0, unit="bar/rad")
+
+
+@dataclass(frozen=True)
 class ModelSet:
     models: tuple[LocalModel, ...] = spec(min_len=2)
     static_map: StaticMap | None = None
+    #: Nominal model for the design. None (the default, and what identify writes): the
+    #: midrange (max + min)/2 of each parameter. The shipped paper set states the
+    #: paper's own (rounded) nominal so its published design is reproduced exactly.
+    #: The relative perturbations are always computed about the nominal in use, so
+    #: |delta| <= 1 covers every model either way.
+    nominal: Nominal | None = None
     name: str = ""
     #: Where the models came from (paper table, identification run id ...).
     source: str = ""
