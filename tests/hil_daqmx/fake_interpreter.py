@@ -1,0 +1,96 @@
+"""nidaqmx's own classes over ``create_autospec(BaseInterpreter)`` (as nidaqmx's unit
+tests do). Private API of nidaqmx: the version is pinned (nidaqmx==1.7.0).
+
+``daqmx_interpreter()`` patches ``nidaqmx.utils._select_interpreter`` so every
+``Task()``/``System`` built inside the block talks to the returned mock. Task handles
+are "task1", "task2", ... in creation order. ``FakeAi`` supplies the volts the AI reads
+return and can be told to fail at a given read.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+from collections.abc import Callable, Iterator
+from unittest import mock
+
+import nidaqmx
+from nidaqmx._base_interpreter import BaseInterpreter
+from nidaqmx.errors import DaqError
+
+assert nidaqmx.__version__ == "1.7.0", "the fake interpreter follows nidaqmx 1.7.0's internals"
+
+#: Interpreter calls that make up the I/O story of a run (attribute reads left out).
+IO_CALLS = (
+    "create_task",
+    "create_ao_voltage_chan",
+    "create_ai_voltage_chan",
+    "write_analog_scalar_f64",
+    "start_task",
+    "read_analog_f64",
+    "stop_task",
+    "clear_task",
+)
+
+
+class FakeAi:
+    """Volts returned by ``read_analog_f64``; ``fail_at[n] = code`` raises at read n (0-based)."""
+
+    def __init__(self, volts: tuple[float, ...] = (2.2, 2.5)):
+        self.volts = list(volts)
+        self.reads = 0
+        self.fail_at: dict[int, int] = {}
+
+    def __call__(self, task, num_samps, timeout, fill_mode, data):
+        n = self.reads
+        self.reads += 1
+        if n in self.fail_at:
+            code = self.fail_at[n]
+            raise DaqError(f"Simulated failure at read {n}.", code)
+        data[: len(self.volts)] = self.volts
+        return data, 1
+
+
+_SHARED: list[mock.Mock] = []
+
+
+def _fresh_autospec() -> mock.Mock:
+    # create_autospec of the ~700-method interpreter costs ~0.2 s: build it once per
+    # process and reset it (calls, return values, side effects) for each use.
+    if not _SHARED:
+        _SHARED.append(mock.create_autospec(BaseInterpreter))
+    interp = _SHARED[0]
+    interp.reset_mock(return_value=True, side_effect=True)
+    return interp
+
+
+@contextlib.contextmanager
+def daqmx_interpreter(ai: FakeAi | None = None) -> Iterator[mock.Mock]:
+    interp = _fresh_autospec()
+    counter = itertools.count(1)
+    interp.create_task.side_effect = lambda name: (f"task{next(counter)}", True)
+    interp.get_task_attribute_string.return_value = "pam_rt_task"
+    # DAQmx before 24Q3 / non-library interpreters: nidaqmx falls back to the given name.
+    interp.internal_get_last_created_chan.side_effect = NotImplementedError
+    interp.read_analog_f64.side_effect = ai if ai is not None else FakeAi()
+    interp.write_analog_scalar_f64.return_value = 1
+    with mock.patch("nidaqmx.utils._select_interpreter", autospec=True) as select:
+        select.return_value = interp
+        yield interp
+
+
+def io_calls(interp: mock.Mock, names: tuple[str, ...] = IO_CALLS) -> list[tuple]:
+    """The interpreter's I/O calls in order, as ``(name, *args)`` tuples."""
+    out = []
+    for c in interp.mock_calls:
+        name, args, kwargs = c
+        if name in names:
+            out.append((name, *args, *kwargs.values()))
+    return out
+
+
+def fail_with(code: int) -> Callable:
+    def raiser(*args, **kwargs):
+        raise DaqError(f"Simulated NI-DAQmx error {code}.", code)
+
+    return raiser

@@ -1,0 +1,277 @@
+"""DaqmxHal against nidaqmx 1.7.0's own Task/reader/writer classes, interpreter autospec'd."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import warnings
+
+import numpy as np
+import pytest
+from nidaqmx.constants import FillMode, TerminalConfiguration, VoltageUnits
+from nidaqmx.errors import DaqError, DaqNotFoundError, DaqWarning
+
+from pam_rt import REPO_ROOT
+from pam_rt.config import load
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, HalError, HalFault
+from pam_rt.hal.daqmx import DaqmxHal, open_safe_output, route_daq_warnings
+from pam_rt.hal.daqmx_settings import AiChannelSettings, DaqmxSettings
+from pam_rt.twin.params import ValveParams
+from tests.hil_daqmx.fake_interpreter import FakeAi, daqmx_interpreter, fail_with, io_calls
+
+VALVE = load(REPO_ROOT / "calibration" / "valve.yaml", ValveParams)
+SAFE = VALVE.safe_voltage_V
+SETTINGS = DaqmxSettings(
+    angle=AiChannelSettings(
+        physical_channel="cDAQ1Mod2/ai1", terminal_config="DIFF", min_V=-5.0, max_V=5.0
+    ),
+    timeout_s=0.004,
+    safe_write_timeout_s=0.25,
+)
+T_TICK = SETTINGS.timeout_s
+T_SAFE = SETTINGS.safe_write_timeout_s
+AO, AI = "task1", "task2"  # handle order: output task first (the safe write comes first)
+
+
+def test_channels_are_created_with_exact_arguments_and_no_timing():
+    with daqmx_interpreter() as interp:
+        with DaqmxHal(SETTINGS, VALVE):
+            pass
+    interp.create_ao_voltage_chan.assert_called_once_with(
+        AO, "cDAQ1Mod1/ao0", "valve", 0.0, 10.0, VoltageUnits.VOLTS.value, ""
+    )
+    assert interp.create_ai_voltage_chan.call_args_list == [
+        ((AI, "cDAQ1Mod2/ai0", "pressure", TerminalConfiguration.RSE.value, 0.0, 10.0,
+          VoltageUnits.VOLTS.value, ""),),
+        ((AI, "cDAQ1Mod2/ai1", "angle", TerminalConfiguration.DIFF.value, -5.0, 5.0,
+          VoltageUnits.VOLTS.value, ""),),
+    ]
+    # On-demand timing: no sample clock, no timing attribute touched, never a device reset.
+    interp.cfg_samp_clk_timing.assert_not_called()
+    for name in dir(interp):
+        if name.startswith("set_timing_attribute"):
+            getattr(interp, name).assert_not_called()
+    interp.reset_device.assert_not_called()
+
+
+def test_call_order_safe_write_start_ticks_safe_write_stop_close():
+    ai = FakeAi((2.2, 3.1))
+    out = np.zeros(N_AI)
+    with daqmx_interpreter(ai) as interp:
+        hal = DaqmxHal(SETTINGS, VALVE)
+        hal.open()
+        for u in (5.5, 6.0):
+            hal.read(out)
+            hal.write(u)
+        hal.close()
+        hal.close()  # idempotent: no second safe write, stop or clear
+    calls = [c[:5] if c[0] == "read_analog_f64" else c for c in io_calls(interp)]
+    assert calls == [
+        ("create_task", ""),
+        ("create_ao_voltage_chan", AO, "cDAQ1Mod1/ao0", "valve", 0.0, 10.0,
+         VoltageUnits.VOLTS.value, ""),
+        ("write_analog_scalar_f64", AO, True, T_SAFE, SAFE),  # safe first, implicit start
+        ("start_task", AO),  # started once, before the loop
+        ("create_task", ""),
+        ("create_ai_voltage_chan", AI, "cDAQ1Mod2/ai0", "pressure",
+         TerminalConfiguration.RSE.value, 0.0, 10.0, VoltageUnits.VOLTS.value, ""),
+        ("create_ai_voltage_chan", AI, "cDAQ1Mod2/ai1", "angle",
+         TerminalConfiguration.DIFF.value, -5.0, 5.0, VoltageUnits.VOLTS.value, ""),
+        ("start_task", AI),
+        ("read_analog_f64", AI, 1, T_TICK, FillMode.GROUP_BY_CHANNEL.value),
+        ("write_analog_scalar_f64", AO, False, T_TICK, 5.5),
+        ("read_analog_f64", AI, 1, T_TICK, FillMode.GROUP_BY_CHANNEL.value),
+        ("write_analog_scalar_f64", AO, False, T_TICK, 6.0),
+        ("write_analog_scalar_f64", AO, False, T_SAFE, SAFE),  # safe on the way out
+        ("stop_task", AI),
+        ("stop_task", AO),
+        ("clear_task", AI),
+        ("clear_task", AO),
+    ]
+    assert out[AI_PRESSURE] == 2.2 and out[AI_ANGLE] == 3.1
+    assert hal.last_written == SAFE and not hal.is_open
+
+
+def test_read_uses_one_preallocated_buffer_without_shape_checks():
+    with daqmx_interpreter() as interp:
+        with DaqmxHal(SETTINGS, VALVE) as hal:
+            out = np.zeros(N_AI)
+            for _ in range(3):
+                hal.read(out)
+            bufs = [c.args[4] for c in interp.read_analog_f64.call_args_list]
+    assert all(b is bufs[0] for b in bufs)
+    assert bufs[0].dtype == np.float64 and bufs[0].flags.c_contiguous
+    # verify_array_shape=False: the reader never asks the task for its channel count.
+    interp.get_read_attribute_uint32.assert_not_called()
+
+
+@pytest.mark.parametrize(
+    ("command", "sent"),
+    [(12.0, 10.0), (-3.0, 0.0), (float("nan"), SAFE), (math.inf, 10.0), (7.25, 7.25)],
+)
+def test_write_clamps_to_the_valve_range_and_nan_goes_safe(command, sent):
+    with daqmx_interpreter() as interp:
+        with DaqmxHal(SETTINGS, VALVE) as hal:
+            hal.write(command)
+            assert interp.write_analog_scalar_f64.call_args.args == (AO, False, T_TICK, sent)
+            assert hal.last_written == sent
+
+
+def test_device_lost_mid_run_is_a_fault_with_its_code_and_a_safe_write():
+    ai = FakeAi()
+    ai.fail_at[3] = -201003
+    out = np.zeros(N_AI)
+    with daqmx_interpreter(ai) as interp:
+        hal = DaqmxHal(SETTINGS, VALVE)
+        hal.open()
+        with pytest.raises(HalFault) as info:
+            for tick in range(10):
+                hal.read(out)
+                hal.write(6.0 + 0.1 * tick)
+        assert info.value.code == -201003
+        assert "-201003" in str(info.value) and "lost" in str(info.value)
+        assert "\n" not in str(info.value)
+        assert isinstance(info.value.__cause__, DaqError)
+        # The safe write came right after the failing read.
+        calls = io_calls(interp, ("read_analog_f64", "write_analog_scalar_f64"))
+        i_fail = [k for k, c in enumerate(calls) if c[0] == "read_analog_f64"][3]
+        assert calls[i_fail + 1] == ("write_analog_scalar_f64", AO, False, T_SAFE, SAFE)
+        assert hal.last_written == SAFE
+        # Latched: reads re-raise, only the safe voltage may still be written.
+        with pytest.raises(HalFault):
+            hal.read(out)
+        with pytest.raises(HalFault):
+            hal.write(6.0)
+        assert hal.write_safe()
+        hal.close()
+    assert interp.clear_task.call_count == 2
+
+
+@pytest.mark.parametrize("code", [-50405, -200045, -50808, -201190])
+def test_transfer_errors_on_write_are_faults(code):
+    with daqmx_interpreter() as interp:
+        hal = DaqmxHal(SETTINGS, VALVE)
+        hal.open()
+        interp.write_analog_scalar_f64.side_effect = fail_with(code)
+        with pytest.raises(HalFault) as info:
+            hal.write(6.0)
+        assert info.value.code == code
+        # Safe write attempted (it fails too: the device is gone) ...
+        assert interp.write_analog_scalar_f64.call_args.args == (AO, False, T_SAFE, SAFE)
+        # ... and closing a dead device does not raise.
+        interp.stop_task.side_effect = fail_with(code)
+        interp.clear_task.side_effect = fail_with(code)
+        hal.close()
+    assert not hal.is_open
+
+
+def test_reset_after_a_fault_rebuilds_tasks_reader_writer_and_writes_safe():
+    ai = FakeAi()
+    ai.fail_at[1] = -201003
+    out = np.zeros(N_AI)
+    with daqmx_interpreter(ai) as interp:
+        hal = DaqmxHal(SETTINGS, VALVE)
+        hal.open()
+        hal.read(out)
+        with pytest.raises(HalFault):
+            hal.read(out)
+        interp.reset_mock(return_value=False, side_effect=False)
+        hal.reset()
+        hal.read(out)
+        hal.write(5.2)
+        calls = io_calls(interp)
+    names = [c[0] for c in calls]
+    # Old tasks closed, two new ones created; the new writer and reader use the new handles.
+    assert names.count("clear_task") == 2 and names.count("create_task") == 2
+    assert ("write_analog_scalar_f64", "task3", True, T_SAFE, SAFE) in calls
+    assert ("start_task", "task3") in calls and ("start_task", "task4") in calls
+    assert calls[-2][:2] == ("read_analog_f64", "task4")
+    assert calls[-1] == ("write_analog_scalar_f64", "task3", False, T_TICK, 5.2)
+    assert hal.fault is None and hal.is_open
+    interp.reset_device.assert_not_called()
+
+
+def test_busy_device_names_the_cause_and_releases_what_was_opened():
+    with daqmx_interpreter() as interp:
+        interp.start_task.side_effect = [None, DaqError("Resource is reserved.", -50103)]
+        hal = DaqmxHal(SETTINGS, VALVE)
+        with pytest.raises(HalError) as info:
+            hal.open()
+        calls = io_calls(interp)
+    msg = str(info.value)
+    assert info.value.code == -50103 and not isinstance(info.value, HalFault)
+    assert "another process holds the device" in msg and "\n" not in msg
+    # The output task was started: safe write on the way out, both tasks cleared.
+    assert calls[-4:] == [
+        ("write_analog_scalar_f64", AO, False, T_SAFE, SAFE),
+        ("stop_task", AO),
+        ("clear_task", AI),
+        ("clear_task", AO),
+    ]
+    assert not hal.is_open
+
+
+def test_missing_driver_is_one_clear_line():
+    with daqmx_interpreter() as interp:
+        interp.create_task.side_effect = DaqNotFoundError("Could not find an installation")
+        with pytest.raises(HalError) as info:
+            DaqmxHal(SETTINGS, VALVE).open()
+    msg = str(info.value)
+    assert "NI-DAQmx driver not found" in msg and "python -m nidaqmx installdriver" in msg
+    assert "Ubuntu" in msg and "\n" not in msg
+
+
+def test_daq_warnings_go_to_logging_not_stderr(caplog, capsys):
+    def warn(*args):
+        warnings.warn(DaqWarning("Output value clipped.", 200015), stacklevel=1)
+        return 1
+
+    with daqmx_interpreter() as interp:
+        hal = DaqmxHal(SETTINGS, VALVE)
+        hal.open()
+        route_daq_warnings()  # pytest's own warning capture resets the hook per test
+        interp.write_analog_scalar_f64.side_effect = warn
+        with caplog.at_level(logging.WARNING, logger="pam_rt.hal.daqmx"):
+            hal.write(6.0)
+        hal.close()
+    assert any("200015" in r.getMessage() for r in caplog.records)
+    assert capsys.readouterr().err == ""
+
+
+def test_safe_voltage_outside_the_channel_limits_is_refused_before_touching_hardware():
+    narrow = dataclasses.replace(
+        SETTINGS, valve=dataclasses.replace(SETTINGS.valve, min_V=5.0, max_V=10.0)
+    )
+    with daqmx_interpreter() as interp:
+        with pytest.raises(HalError, match="safe_voltage_V"):
+            DaqmxHal(narrow, VALVE)
+    interp.create_task.assert_not_called()
+
+
+def test_fallback_opens_its_own_task_writes_safe_and_closes():
+    with daqmx_interpreter() as interp:
+        open_safe_output(SETTINGS, VALVE)
+    assert io_calls(interp) == [
+        ("create_task", ""),
+        ("create_ao_voltage_chan", AO, "cDAQ1Mod1/ao0", "valve", 0.0, 10.0,
+         VoltageUnits.VOLTS.value, ""),
+        ("write_analog_scalar_f64", AO, True, T_SAFE, SAFE),
+        ("clear_task", AO),
+    ]
+
+
+def test_fallback_retries_a_busy_device_then_gives_up_with_the_code():
+    quick = dataclasses.replace(SETTINGS, fallback_retry_s=0.2, retry_interval_s=0.01)
+    with daqmx_interpreter() as interp:
+        interp.write_analog_scalar_f64.side_effect = [
+            DaqError("Resource is reserved.", -50103),
+            1,
+        ]
+        open_safe_output(quick, VALVE)  # second attempt succeeds
+        assert interp.write_analog_scalar_f64.call_count == 2
+        assert interp.clear_task.call_count == 2  # each attempt's task released
+        interp.write_analog_scalar_f64.side_effect = fail_with(-50103)
+        with pytest.raises(HalError) as info:
+            open_safe_output(quick, VALVE)
+    assert info.value.code == -50103 and "another process" in str(info.value)
