@@ -9,7 +9,7 @@ from pathlib import Path
 from rich.table import Table
 
 from pam_rt.commands._common import CommandError, add_json_flag, console, emit
-from pam_rt.commands._design_args import add_model_set, add_w1, finite_float
+from pam_rt.design.cli_args import add_model_set, add_w1, finite_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:

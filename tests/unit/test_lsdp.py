@@ -1,0 +1,191 @@
+"""LSDP synthesis: the paper's numbers, independent cross-checks, discretisation."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.design import lsdp
+from pam_rt.design.errors import DesignError
+from pam_rt.design.hinf_norm import hinf_norm
+from pam_rt.design.model_set import (
+    corner_deltas,
+    load,
+    perturbed_plants,
+    plant,
+    uncertain_model,
+)
+from pam_rt.design.synth import synthesise
+
+MODEL_SET = REPO_ROOT / "calibration" / "model_set.yaml"
+
+
+@pytest.fixture(scope="module")
+def um():
+    return uncertain_model(load(MODEL_SET))
+
+
+def shaped(um, M):
+    return lsdp.shaped_plant(plant(um.nominal), lsdp.W1(M, 3.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    "M, eps_ref, eps_paper",
+    [(8.0, 0.715388, 0.7154), (0.4, 0.723050, 0.7231), (1.0, 0.798328, 0.7983)],
+)
+def test_epsilon_max_reproduces_the_paper(um, M, eps_ref, eps_paper):
+    eps = 1.0 / lsdp.gamma_min(shaped(um, M))
+    assert abs(eps - eps_ref) < 1e-5
+    assert abs(eps - eps_paper) < 1e-4
+
+
+def test_exact_midrange_is_close_but_uses_unrounded_nominal():
+    um_mid = uncertain_model(load(MODEL_SET), use_stated_nominal=False)
+    assert um_mid.nominal.c == pytest.approx(0.04445)
+    assert um_mid.nominal.k == pytest.approx(2.56375)
+    eps = 1.0 / lsdp.gamma_min(shaped(um_mid, 8.0))
+    assert abs(eps - 0.7154) < 1e-4
+
+
+def test_m8_controller_poles_and_margin(um):
+    r = lsdp.ncf_controller(shaped(um, 8.0), factor=1.1)
+    poles = sorted(np.asarray(r.Ks.poles()), key=lambda p: (p.real, p.imag))
+    want = sorted([-7.921 + 28.807j, -7.921 - 28.807j, -7.554 + 0j], key=lambda p: (p.real, p.imag))
+    assert np.allclose(poles, want, atol=1.5e-3)
+    assert r.margin == pytest.approx(0.656, abs=5e-4)
+    assert r.gamma == pytest.approx(1.1 * r.gamma_min)
+    # The achieved margin can never exceed the optimum.
+    assert r.margin < r.epsilon_max
+
+
+def ncf_generalised_plant(Gs):
+    """z = [u; v], w = [w1; w2], v = Gs (u + w2) + w1, v measured; inputs [w1, w2, u]."""
+    A, B, C = (np.asarray(x, dtype=float) for x in (Gs.A, Gs.B, Gs.C))
+    n = A.shape[0]
+    Bp = np.hstack([np.zeros((n, 1)), B, B])
+    Cp = np.vstack([np.zeros((1, n)), C, C])
+    Dp = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    return A, Bp, Cp, Dp
+
+
+@pytest.mark.parametrize("M", [0.4, 1.0, 8.0])
+def test_hinfsyn_gives_gamma_min(um, M):
+    Gs = shaped(um, M)
+    P = control.ss(*ncf_generalised_plant(Gs))
+    _, _, gam, _ = control.hinfsyn(P, 1, 1)
+    assert gam == pytest.approx(lsdp.gamma_min(Gs), rel=1e-6)
+
+
+@pytest.mark.parametrize("M", [0.4, 8.0])
+def test_sb10ad_central_controller_equals_formula(um, M):
+    slycot = pytest.importorskip("slycot")
+    Gs = shaped(um, M)
+    r = lsdp.ncf_controller(Gs, factor=1.1)
+    A, B, C, D = ncf_generalised_plant(Gs)
+    out = slycot.sb10ad(A.shape[0], 3, 3, 1, 1, r.gamma, A, B, C, D, job=4)
+    Ks_ref = control.ss(*out[1:5])
+    w = np.logspace(-2, 3, 200)
+    ours = np.asarray(r.Ks(1j * w)).ravel()
+    ref = np.asarray(Ks_ref(1j * w)).ravel()
+    assert np.max(np.abs(ours - ref) / np.abs(ref)) < 1e-8
+
+
+def test_four_block_norm_against_slycot_and_margin(um):
+    Gs = shaped(um, 8.0)
+    r = lsdp.ncf_controller(Gs)
+    T = lsdp.four_block(Gs, r.Ks)
+    ours, w_peak = hinf_norm(T.A, T.B, T.C, T.D)
+    ref = control.norm(T, p="inf")
+    assert ours == pytest.approx(ref, rel=1e-6)
+    assert r.margin == pytest.approx(1.0 / ours)
+    # The peak frequency really is where sigma_max reaches the norm.
+    g = np.asarray(T(1j * w_peak)).reshape(2, 2)
+    assert np.linalg.norm(g, 2) == pytest.approx(ours, rel=1e-6)
+
+
+def test_hinf_norm_of_a_resonance():
+    # 1/(s^2 + 2 z w s + w^2): peak 1/(2 z sqrt(1 - z^2) w^2) at w sqrt(1 - 2 z^2)
+    z, wn = 0.05, 10.0
+    A = np.array([[0.0, 1.0], [-(wn**2), -2 * z * wn]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[1.0, 0.0]])
+    D = np.zeros((1, 1))
+    norm, w = hinf_norm(A, B, C, D)
+    assert norm == pytest.approx(1 / (2 * z * np.sqrt(1 - z * z) * wn**2), rel=1e-9)
+    assert w == pytest.approx(wn * np.sqrt(1 - 2 * z * z), rel=1e-6)
+    with pytest.raises(DesignError, match="unstable"):
+        hinf_norm(-A, B, C, D)
+
+
+def step_metrics(G, K, t_end=15.0):
+    T = control.feedback(-G * K, 1)  # negative feedback with C = -K
+    t = np.linspace(0, t_end, 3001)
+    y = np.asarray(control.step_response(T, t).outputs).ravel()
+    overshoot = max(0.0, float(y.max()) - 1.0)
+    outside = np.nonzero(np.abs(y - 1.0) > 0.02)[0]
+    return overshoot, float(t[outside[-1] + 1])
+
+
+def test_paper_design_is_stable_on_every_corner_without_overshoot(um):
+    d = synthesise(um, lsdp.W1(8.0, 3.0, 0.0), rate_hz=1000.0)
+    assert (d.corners_total, d.corners_stable) == (27, 27)
+    ov, ts = step_metrics(plant(um.nominal), d.K)
+    assert ov < 1e-4
+    assert 3.0 < ts < 4.0  # reference: about 3.5 s
+    worst = max(step_metrics(plant(p), d.K)[1] for _, p in perturbed_plants(um, corner_deltas()))
+    assert 4.8 < worst < 5.8  # reference: about 5.3 s
+
+
+def test_tustin_matches_continuous_below_100_rad_s(um):
+    d1k = synthesise(um, lsdp.W1(8.0, 3.0, 0.0), rate_hz=1000.0)
+    assert d1k.discrete_mismatch < 1e-3
+    assert d1k.Ks_discrete.dt == pytest.approx(1e-3)
+    d250 = synthesise(um, lsdp.W1(8.0, 3.0, 0.0), rate_hz=250.0)
+    assert d250.discrete_mismatch_abs < 1e-3  # |Ks| peaks about 0.87
+
+
+@pytest.mark.parametrize(
+    "M, w0, A, key",
+    [(0.0, 3.0, 0.0, "M"), (-8.0, 3.0, 0.0, "M"), (float("inf"), 3.0, 0.0, "M"),
+     (8.0, 0.0, 0.0, "w0"), (8.0, -3.0, 0.0, "w0"), (8.0, 3.0, -1.0, "A")],
+)
+def test_bad_w1_is_refused(M, w0, A, key):
+    with pytest.raises(DesignError) as exc:
+        lsdp.W1(M, w0, A)
+    assert exc.value.key == key
+    assert "W1" in str(exc.value)
+
+
+def test_rate_too_low_is_refused(um):
+    with pytest.raises(DesignError, match=r"too slow.*use at least \d+ Hz") as exc:
+        synthesise(um, lsdp.W1(8.0, 3.0, 0.0), rate_hz=20.0)
+    assert exc.value.source == "rate"
+    # The limit is the fastest pole: the reported minimum rate is accepted.
+    need = float(str(exc.value).rsplit("at least ", 1)[1].split()[0])
+    synthesise(um, lsdp.W1(8.0, 3.0, 0.0), rate_hz=need + 1.0)
+
+
+def test_factor_must_exceed_one(um):
+    with pytest.raises(DesignError, match="factor"):
+        lsdp.ncf_controller(shaped(um, 8.0), factor=1.0)
+
+
+def test_nonzero_feedthrough_formula_matches_hinfsyn_and_sb10ad():
+    # A biproper shaped plant (D != 0) exercises the general-D formulas.
+    slycot = pytest.importorskip("slycot")
+    Gs = control.ss(control.tf([0.5, 2.0, 3.0], [1.0, 1.0, 4.0]))
+    r = lsdp.ncf_controller(Gs, factor=1.2)
+    A, B, C, D = ncf_generalised_plant(Gs)
+    d = float(np.asarray(Gs.D)[0, 0])
+    D[1:, 1:] = d  # v = Gs (u + w2) + w1 now feeds u and w2 through
+    _, _, gam, _ = control.hinfsyn(control.ss(A, B, C, D), 1, 1)
+    assert gam == pytest.approx(r.gamma_min, rel=1e-6)
+    out = slycot.sb10ad(A.shape[0], 3, 3, 1, 1, r.gamma, A, B, C, D, job=4)
+    w = np.logspace(-2, 3, 100)
+    ref = np.asarray(control.ss(*out[1:5])(1j * w)).ravel()
+    ours = np.asarray(r.Ks(1j * w)).ravel()
+    assert np.max(np.abs(ours - ref) / np.abs(ref)) < 1e-8
+    assert lsdp.is_stable(Gs, r.Ks)
+    assert r.margin >= 1.0 / r.gamma - 1e-9
