@@ -4,7 +4,8 @@ slider_crank:           # [assumed, tuned to the paper's Table 3]
   rod_m: 0.077          # b
   offset_m: 0.031       # e (guide offset)
   psi0_deg: 150.0       # crank angle psi = psi0 - theta
-  prestretch_pct: -1.0  # muscle contraction at theta = 0
+  prestretch_pct: -1.0  # muscle contraction at theta = 0, in % of muscle_length_m
+  muscle_length_m: 0.200  # = muscle.yaml nominal_length_m (checked on load)
 pendulum:
   length_m: 0.250       # paper Table 1
   mass_kg: 0.471        # paper Table 1

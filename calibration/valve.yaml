@@ -16,6 +16,7 @@ flow:
   a_eff_max_mm2: 5.8     # eta * v_max; reproduces 350 l/min at 6 -> 5 bar gauge
   underlap_frac: 0.026   # of stroke at mid position; about 10 l/min leakage
   b_critical: 0.528      # critical pressure ratio (kappa = 1.4)
+  laminar_pr: 0.999      # above this pressure ratio the flow is linear (laminar) [assumed]
 gas:
   kappa: 1.4             # polytropic index (paper, Table 2)
   R_J_per_kgK: 287.1     # (paper, Table 2)

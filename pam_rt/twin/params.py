@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
-from pam_rt.config import load, spec
+from pam_rt.config import ConfigError, load, spec
 
 # --------------------------------------------------------------------------- muscle
 
@@ -72,6 +72,10 @@ class Flow:
     a_eff_max_mm2: float = spec(gt=0.0, le=1000.0)
     underlap_frac: float = spec(ge=0.0, lt=0.5)
     b_critical: float = spec(gt=0.0, lt=1.0)
+    #: Pressure ratio above which the orifice flow is taken as laminar (linear in the
+    #: pressure difference, as Simscape's pneumatic orifices do). Removes the infinite
+    #: slope of Saint-Venant's psi at pr -> 1 that would make the pressure ODE stiff.
+    laminar_pr: float = spec(default=0.999, gt=0.5, lt=1.0)
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,9 @@ class SliderCrank:
     offset_m: float = spec(ge=0.0)
     psi0_deg: float = spec(gt=0.0, lt=360.0)
     prestretch_pct: float = spec(ge=-10.0, le=10.0)
+    #: L0 the pre-stretch percentage refers to; must equal muscle.yaml nominal_length_m
+    #: (checked by :func:`load_plant`).
+    muscle_length_m: float = spec(default=0.200, gt=0.0, le=2.0)
 
 
 @dataclass(frozen=True)
@@ -193,12 +200,21 @@ class PlantParams:
 def load_plant(calibration_dir: str | Path) -> PlantParams:
     """Load muscle.yaml, valve.yaml, sensors.yaml and mechanism.yaml from a directory."""
     d = Path(calibration_dir)
-    return PlantParams(
+    plant = PlantParams(
         muscle=load(d / "muscle.yaml", MuscleParams),
         valve=load(d / "valve.yaml", ValveParams),
         sensors=load(d / "sensors.yaml", SensorsParams),
         mechanism=load(d / "mechanism.yaml", MechanismParams),
     )
+    l_mech = plant.mechanism.slider_crank.muscle_length_m
+    l_musc = plant.muscle.nominal_length_m
+    if abs(l_mech - l_musc) > 1e-9:
+        raise ConfigError(
+            str(d / "mechanism.yaml"),
+            "slider_crank.muscle_length_m",
+            f"must equal muscle.yaml nominal_length_m ({l_musc}), got {l_mech}",
+        )
+    return plant
 
 
 __all__ = [

@@ -1,0 +1,89 @@
+"""Volts <-> engineering units for the two transducers, and their plausibility windows.
+
+``value = (volts - offset_V) / gain_V_per_unit``: pressure in bar gauge, angle in rad
+(0 = horizontal, positive up). Numbers: calibration/sensors.yaml. All per-tick methods
+are scalar float arithmetic (no allocation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pam_rt.config import load
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE
+from pam_rt.twin.params import SensorsParams
+
+#: Bits of :meth:`SensorCalibration.plausible`'s result.
+PRESSURE_IMPLAUSIBLE = 1
+ANGLE_IMPLAUSIBLE = 2
+
+
+@dataclass(frozen=True)
+class SensorCalibration(SensorsParams):
+    """Sensor conversion; construct from a :class:`SensorsParams` or :meth:`load`."""
+
+    @classmethod
+    def from_params(cls, sp: SensorsParams) -> SensorCalibration:
+        return cls(pressure=sp.pressure, angle=sp.angle, adc_bits=sp.adc_bits)
+
+    @classmethod
+    def load(cls, path: str | Path) -> SensorCalibration:
+        """Load a sensors.yaml file (a directory means ``<dir>/sensors.yaml``)."""
+        p = Path(path)
+        if p.is_dir():
+            p = p / "sensors.yaml"
+        return load(p, cls)
+
+    def pressure_bar(self, volts: float) -> float:
+        """Pressure [bar gauge] from transducer volts."""
+        s = self.pressure
+        return (volts - s.offset_V) / s.gain_V_per_unit
+
+    def angle_rad(self, volts: float) -> float:
+        """Joint angle [rad] from transducer volts."""
+        s = self.angle
+        return (volts - s.offset_V) / s.gain_V_per_unit
+
+    def pressure_volts(self, bar: float) -> float:
+        """Transducer volts for a pressure [bar gauge]."""
+        s = self.pressure
+        return s.offset_V + s.gain_V_per_unit * bar
+
+    def angle_volts(self, rad: float) -> float:
+        """Transducer volts for a joint angle [rad]."""
+        s = self.angle
+        return s.offset_V + s.gain_V_per_unit * rad
+
+    def plausible(self, raw) -> int:
+        """0 when both raw readings [V] lie in their windows, else a bit mask.
+
+        Bit :data:`PRESSURE_IMPLAUSIBLE` (1): the pressure reading is outside
+        ``pressure.plausible_V`` (open wire, short, rail) or NaN; bit
+        :data:`ANGLE_IMPLAUSIBLE` (2): the same for the angle.
+        """
+        code = 0
+        v = raw[AI_PRESSURE]
+        lo, hi = self.pressure.plausible_V
+        if not lo <= v <= hi:  # also true for NaN
+            code |= PRESSURE_IMPLAUSIBLE
+        v = raw[AI_ANGLE]
+        lo, hi = self.angle.plausible_V
+        if not lo <= v <= hi:
+            code |= ANGLE_IMPLAUSIBLE
+        return code
+
+    @staticmethod
+    def describe(code: int) -> str:
+        """Human-readable text of a :meth:`plausible` code."""
+        if code == 0:
+            return "ok"
+        parts = []
+        if code & PRESSURE_IMPLAUSIBLE:
+            parts.append("pressure sensor reading outside its plausible window")
+        if code & ANGLE_IMPLAUSIBLE:
+            parts.append("angle sensor reading outside its plausible window")
+        return "; ".join(parts)
+
+
+__all__ = ["SensorCalibration", "PRESSURE_IMPLAUSIBLE", "ANGLE_IMPLAUSIBLE"]

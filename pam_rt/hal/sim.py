@@ -1,0 +1,276 @@
+"""The digital twin behind the HAL protocol (``hal.backend: sim``).
+
+Clocks (``SimSettings.clock``):
+
+* ``virtual`` (lockstep, tests and ``sim-run``): the first ``read`` after ``open`` only
+  samples; every later ``read`` first advances the plant by exactly ``period_s`` holding
+  the last written voltage (zero-order hold), then samples. Runs as fast as the CPU.
+* ``realtime`` (the daemon on the twin): each ``read`` advances the plant by the
+  ``time.monotonic()`` time elapsed since the previous advance (bounded by
+  ``max_advance_s``; the twin sub-steps it), then samples.
+
+Fault injection for tests (:meth:`SimHal.inject`, :meth:`SimHal.clear_faults`):
+
+=======================  ===================================================================
+``open_wire_pressure``   pressure reading pinned at a rail (``volts=``, default range top)
+``open_wire_angle``      angle reading pinned at a rail (``volts=``, default range top)
+``noise_burst``          extra sensor noise ``sigma`` [V] on both channels for ``duration``
+                         [s of plant time] (default 0.1 s)
+``valve_stuck``          the valve ignores writes (keeps the voltage it had); the writes
+                         are still counted and ``last_written`` still records them
+``supply_loss``          supply pressure drops to ``bar`` (gauge, default 0)
+``read_error``           ``read`` raises HalFault(-201003, "Device cannot be accessed")
+``write_error``          ``write`` raises the same (so ``write_safe`` returns False)
+=======================  ===================================================================
+
+``read_error``/``write_error`` accept ``count=n`` (fail the next n calls only).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pam_rt.config import spec
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, Hal, HalError, HalFault
+from pam_rt.twin.params import PlantParams
+from pam_rt.twin.plant import Perturb, Twin
+
+#: NI-DAQmx error code and text for a device that disappeared (USB unplugged).
+DEVICE_LOST_CODE = -201003
+DEVICE_LOST_TEXT = (
+    "Device cannot be accessed. Possible causes: Device is no longer present in the "
+    "system. Device is not powered. Device is powered, but was temporarily without power. "
+    "Device and/or chassis driver support may have been removed."
+)
+
+FAULT_NAMES = (
+    "open_wire_pressure",
+    "open_wire_angle",
+    "noise_burst",
+    "valve_stuck",
+    "supply_loss",
+    "read_error",
+    "write_error",
+)
+
+#: Length of the ring of recent valve writes kept for tests.
+WRITE_HISTORY_LEN = 1024
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The ``hal.sim:`` section of config/sim.yaml."""
+
+    clock: Literal["virtual", "realtime"] = "virtual"
+    #: Seed of the sensor noise (the plant itself is deterministic).
+    seed: int = 0
+    #: Initial joint angle [rad]; the joint starts at rest at its static pressure.
+    initial_angle_rad: float = spec(default=0.0, ge=-0.1, le=1.7)
+    #: Deviations of the simulated rig from its calibration.
+    perturb: Perturb = spec(default_factory=Perturb)
+    #: Longest integrator substep [s]; 1 ms is accurate at 1 kHz (twin.plant docstring).
+    max_substep_s: float = spec(default=1e-3, gt=0.0, le=0.01)
+    #: Realtime clock: the most plant time one read may advance [s] (a stalled process
+    #: does not make the twin integrate a huge step).
+    max_advance_s: float = spec(default=0.1, gt=0.0, le=10.0)
+
+
+class SimHal(Hal):
+    """The twin as a HAL backend (volts in, volts out). See the module docstring."""
+
+    name = "sim"
+
+    def __init__(
+        self,
+        params: PlantParams,
+        settings: SimSettings = SimSettings(),  # noqa: B008 - frozen default
+        period_s: float = 1e-3,
+        twin: Twin | None = None,
+    ) -> None:
+        super().__init__()
+        if not (period_s > 0.0 and math.isfinite(period_s)):
+            raise HalError(f"period_s must be a positive number, got {period_s}")
+        self.params = params
+        self.settings = settings
+        self.period_s = float(period_s)
+        self.twin = twin if twin is not None else Twin(
+            params,
+            seed=settings.seed,
+            perturb=settings.perturb,
+            theta0=settings.initial_angle_rad,
+            max_substep_s=settings.max_substep_s,
+        )
+        self.safe_voltage = params.valve.safe_voltage_V
+        cmd = params.valve.command
+        self._v_min, self._v_max = cmd.min_V, cmd.max_V
+        self._realtime = settings.clock == "realtime"
+        #: Voltage the simulated valve holds (differs from last_written when stuck).
+        self.applied_volts = self.twin.u_volts
+        #: Number of successful valve writes since construction.
+        self.n_writes = 0
+        #: Number of reads (each one advanced the plant except the first after open).
+        self.n_reads = 0
+        self._hist = np.full(WRITE_HISTORY_LEN, np.nan)
+        self._fresh = True
+        self._t_last = 0.0
+        self.faults: dict[str, dict] = {}
+        self._pin_p: float | None = None
+        self._pin_a: float | None = None
+        self._stuck = False
+        self._read_err: int | None = None  # remaining failures; -1 = persistent
+        self._write_err: int | None = None
+        self._burst_end = -1.0
+
+    # -------------------------------------------------------------- lifecycle
+    @property
+    def t(self) -> float:
+        """Plant time [s]."""
+        return self.twin.t
+
+    def open(self) -> None:
+        """Write the safe voltage and start; the next read samples without advancing."""
+        self._open = True
+        self._fresh = True
+        self._t_last = time.monotonic()
+        self.write(self.safe_voltage)
+
+    def close(self) -> None:
+        """Write the safe voltage (best effort, never raises) and stop. Idempotent."""
+        self.write_safe()
+        self._open = False
+
+    # -------------------------------------------------------------- per tick
+    def read(self, out) -> None:
+        """Advance the plant (see the clocks) and fill out[0:2] with sensor volts."""
+        if self._read_err is not None:
+            self._consume_read_error()
+        if not self._open:
+            raise HalError("SimHal.read() before open()")
+        tw = self.twin
+        if self._realtime:
+            now = time.monotonic()
+            dt = now - self._t_last
+            self._t_last = now
+            if dt > self.settings.max_advance_s:
+                dt = self.settings.max_advance_s
+            if dt > 0.0 and not self._fresh:
+                tw.step(self.applied_volts, dt)
+        elif not self._fresh:
+            tw.step(self.applied_volts, self.period_s)
+        self._fresh = False
+        self.n_reads += 1
+        if self._burst_end >= 0.0 and tw.t >= self._burst_end:
+            tw.extra_noise_sigma_V = 0.0
+            self._burst_end = -1.0
+            self.faults.pop("noise_burst", None)
+        tw.sample_volts(out)
+        if self._pin_p is not None:
+            out[AI_PRESSURE] = self._pin_p
+        if self._pin_a is not None:
+            out[AI_ANGLE] = self._pin_a
+
+    def write(self, volts: float) -> None:
+        """Latch a valve voltage, clamped to the valve's min_V..max_V (0..10 V)."""
+        if self._write_err is not None:
+            self._consume_write_error()
+        v = float(volts)
+        if not math.isfinite(v):
+            raise HalFault(f"valve voltage is not finite: {volts!r}")
+        if v < self._v_min:
+            v = self._v_min
+        elif v > self._v_max:
+            v = self._v_max
+        self.last_written = v
+        self._hist[self.n_writes % WRITE_HISTORY_LEN] = v
+        self.n_writes += 1
+        if not self._stuck:
+            self.applied_volts = v
+
+    def recent_writes(self, n: int = 10) -> list[float]:
+        """The last ``n`` written voltages, oldest first (tests)."""
+        n = min(n, self.n_writes, WRITE_HISTORY_LEN)
+        idx = [(self.n_writes - n + i) % WRITE_HISTORY_LEN for i in range(n)]
+        return [float(self._hist[i]) for i in idx]
+
+    # -------------------------------------------------------------- faults
+    def inject(self, name: str, **kw) -> None:
+        """Switch on a fault (names in the module docstring)."""
+        if name not in FAULT_NAMES:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        sens = self.params.sensors
+        if name == "open_wire_pressure":
+            self._pin_p = float(kw.get("volts", sens.pressure.range_V[1]))
+        elif name == "open_wire_angle":
+            self._pin_a = float(kw.get("volts", sens.angle.range_V[1]))
+        elif name == "noise_burst":
+            sigma = float(kw.get("sigma", 0.5))
+            duration = float(kw.get("duration", 0.1))
+            self.twin.extra_noise_sigma_V = sigma
+            self._burst_end = self.twin.t + duration
+        elif name == "valve_stuck":
+            self._stuck = True
+        elif name == "supply_loss":
+            self.twin.set_supply_bar(float(kw.get("bar", 0.0)))
+        elif name == "read_error":
+            self._read_err = int(kw.get("count", -1))
+        elif name == "write_error":
+            self._write_err = int(kw.get("count", -1))
+        self.faults[name] = dict(kw)
+
+    def clear_faults(self, name: str | None = None) -> None:
+        """Switch off one fault, or all of them (``name=None``)."""
+        names = list(self.faults) if name is None else [name]
+        for n in names:
+            if n == "open_wire_pressure":
+                self._pin_p = None
+            elif n == "open_wire_angle":
+                self._pin_a = None
+            elif n == "noise_burst":
+                self.twin.extra_noise_sigma_V = 0.0
+                self._burst_end = -1.0
+            elif n == "valve_stuck":
+                self._stuck = False
+            elif n == "supply_loss":
+                sup = self.settings.perturb.supply_bar
+                self.twin.set_supply_bar(self.params.valve.supply_bar if sup is None else sup)
+            elif n == "read_error":
+                self._read_err = None
+            elif n == "write_error":
+                self._write_err = None
+            self.faults.pop(n, None)
+
+    def _device_lost(self, what: str) -> HalFault:
+        return HalFault(
+            f"DAQmx error {DEVICE_LOST_CODE} during {what} (simulated): {DEVICE_LOST_TEXT}",
+            code=DEVICE_LOST_CODE,
+        )
+
+    def _consume_read_error(self) -> None:
+        n = self._read_err
+        if n is not None and n > 0:
+            self._read_err = n - 1 if n > 1 else None
+            if self._read_err is None:
+                self.faults.pop("read_error", None)
+        raise self._device_lost("read")
+
+    def _consume_write_error(self) -> None:
+        n = self._write_err
+        if n is not None and n > 0:
+            self._write_err = n - 1 if n > 1 else None
+            if self._write_err is None:
+                self.faults.pop("write_error", None)
+        raise self._device_lost("write")
+
+
+__all__ = [
+    "DEVICE_LOST_CODE",
+    "DEVICE_LOST_TEXT",
+    "FAULT_NAMES",
+    "SimSettings",
+    "SimHal",
+]
