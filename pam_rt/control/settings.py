@@ -1,11 +1,55 @@
-"""Schema of the ``control:`` section of config/sim.yaml and config/rig.yaml."""
+"""Schema of the ``control:`` section of config/sim.yaml and config/rig.yaml.
+
+Every field has a default so an installation file only states what it changes. Units are
+in the key names: bar gauge, rad (0 = horizontal, positive up), s, Hz.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from pam_rt.config import spec
+
+
+@dataclass(frozen=True)
+class TrajectoryLimits:
+    """What a trajectory may ask of the joint (checked when it is loaded, never in the loop).
+
+    The soft angle limits lie inside the mechanical range 0..pi/2; the velocity and
+    acceleration limits bound the cosine transitions' peaks.
+    """
+
+    angle_min_rad: float = spec(default=0.05, ge=0.0, le=1.5707963267948966)
+    angle_max_rad: float = spec(default=1.45, ge=0.0, le=1.5707963267948966)
+    max_velocity_rad_s: float = spec(default=2.0, gt=0.0, le=20.0)
+    max_accel_rad_s2: float = spec(default=10.0, gt=0.0, le=500.0)
+    #: Longest trajectory accepted (the telemetry and the run files are sized for it), s.
+    max_duration_s: float = spec(default=600.0, gt=0.0, le=86400.0)
+
+    def __post_init__(self) -> None:
+        if not self.angle_min_rad < self.angle_max_rad:
+            raise ValueError(
+                f"angle_min_rad must be < angle_max_rad, got {self.angle_min_rad} "
+                f">= {self.angle_max_rad}"
+            )
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Outer PID baseline: pressure demand [bar] from the angle error e = r - theta [rad].
+
+    u = u_ff + kp e + ki int(e) + kd * N s/(s + N) e, back-calculation anti-windup with
+    tracking time tt_s against the pressure limits. Tuning: see pam_rt.control.pid.
+    """
+
+    kp_bar_per_rad: float = spec(default=2.0, ge=0.0)
+    ki_bar_per_rad_s: float = spec(default=12.0, ge=0.0)
+    kd_bar_s_per_rad: float = spec(default=0.05, ge=0.0)
+    #: Derivative filter cut-off N, rad/s.
+    derivative_filter_rad_s: float = spec(default=60.0, gt=0.0)
+    #: Anti-windup tracking time constant, s.
+    tt_s: float = spec(default=0.1, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -19,3 +63,19 @@ class ControlSettings:
     #: Pressure demand limits of the outer loop (anti-windup acts against these), bar gauge.
     pressure_min_bar: float = spec(default=0.0, ge=0.0)
     pressure_max_bar: float = spec(default=4.0, gt=0.0, le=6.0)
+    #: Inner feedback-linearisation loop gain Kp of eq. 12, 1/s (pressure error time
+    #: constant 1/Kp).
+    pressure_gain_per_s: float = spec(default=40.0, gt=0.0, le=1000.0)
+    #: Cut-off of the angle-velocity estimator (2nd-order state-variable filter), Hz.
+    velocity_cutoff_hz: float = spec(default=20.0, gt=0.0, le=500.0)
+    #: Damping ratio of the velocity estimator.
+    velocity_damping: float = spec(default=0.8, gt=0.0, le=5.0)
+    pid: PidGains = field(default_factory=PidGains)
+    trajectory: TrajectoryLimits = field(default_factory=TrajectoryLimits)
+
+    def __post_init__(self) -> None:
+        if not self.pressure_min_bar < self.pressure_max_bar:
+            raise ValueError(
+                f"pressure_min_bar must be < pressure_max_bar, got {self.pressure_min_bar} "
+                f">= {self.pressure_max_bar}"
+            )

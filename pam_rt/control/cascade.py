@@ -1,0 +1,173 @@
+"""The whole run-time controller: velocity estimate, outer angle loop, feedforward, inner
+pressure loop. One :meth:`Cascade.step` per tick, allocation-free.
+
+    theta ──► VelocityEstimator ──► omega_est
+    r, r', r'' ──► Feedforward ──► u_ff, u_ff'
+    (r, theta, u_ff) ──► outer (HinfController | PidController) ──► p_demand (clamped,
+                                                       anti-windup), p_demand'
+    (p_demand, p_demand', p, theta, omega_est) ──► PressureController ──► valve volts
+
+Units: rad, rad/s, bar gauge, bar/s, volts. The outer loop's pressure demand is clamped
+to ``settings.pressure_min_bar .. pressure_max_bar``; the valve voltage to the valve's
+command range (0..10 V).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pam_rt import REPO_ROOT
+from pam_rt.config import ConfigError
+from pam_rt.control.controller_file import ControllerFile, load_controller_file
+from pam_rt.control.feedforward import Feedforward, make_feedforward
+from pam_rt.control.hinf import ControllerError, HinfController
+from pam_rt.control.model_set import ModelSet, load_model_set
+from pam_rt.control.pid import PidController
+from pam_rt.control.pressure import PressureController
+from pam_rt.control.settings import ControlSettings
+from pam_rt.control.velocity import VelocityEstimator
+from pam_rt.twin.params import PlantParams
+
+__all__ = ["Cascade", "ControllerError", "resolve_path", "STATE_VECTOR_LEN"]
+
+#: Length of the array :meth:`Cascade.state_vector` fills (unused slots are NaN).
+STATE_VECTOR_LEN = 8
+
+
+def resolve_path(p: str | Path) -> Path:
+    """A configured path: absolute as given, relative against the repository root."""
+    q = Path(p)
+    return q if q.is_absolute() else REPO_ROOT / q
+
+
+class Cascade:
+    """Cascade(plant, settings, period_s): the controller the loop runs.
+
+    Loads the controller YAML (outer ``hinf``) and the model set (feedforward
+    ``scheduled``, or ``nominal`` with the PID) named in ``settings``; ``controller`` /
+    ``model_set`` objects may be passed instead (tests, tools). Raises
+    :class:`~pam_rt.config.ConfigError` (file schema) or :class:`ControllerError`
+    (wrong sample time, unstable Ks, non-finite matrices, unknown feedback, a feedforward
+    the model set cannot support) before anything runs.
+
+    After :meth:`step`: ``p_demand`` [bar], ``p_demand_dot`` [bar/s], ``omega_est``
+    [rad/s], ``u_ff`` [bar], ``u_valve`` [V], ``saturated`` (pressure demand clamped).
+    """
+
+    def __init__(
+        self,
+        plant: PlantParams,
+        settings: ControlSettings,
+        period_s: float,
+        *,
+        controller: ControllerFile | None = None,
+        model_set: ModelSet | None = None,
+    ):
+        self.plant = plant
+        self.settings = settings
+        self.period_s = float(period_s)
+        if not self.period_s > 0.0:
+            raise ControllerError("<cascade>", "", f"period must be > 0, got {period_s}")
+        s = settings
+        ff_mode = s.feedforward
+        ctl_src = str(s.controller)
+        if s.outer == "hinf":
+            if controller is None:
+                path = resolve_path(s.controller)
+                controller = load_controller_file(path)
+                ctl_src = str(path)
+            self.outer: HinfController | PidController = HinfController(
+                controller, self.period_s, s.pressure_min_bar, s.pressure_max_bar, source=ctl_src
+            )
+        elif s.outer == "pid":
+            self.outer = PidController(
+                s.pid, self.period_s, s.pressure_min_bar, s.pressure_max_bar
+            )
+        else:  # pragma: no cover - the schema's Literal stops this
+            raise ControllerError("<settings>", "control.outer", f"unknown outer loop {s.outer!r}")
+        self.controller_file = controller
+        ms_src = str(s.model_set)
+        needs_ms = ff_mode == "scheduled" or (ff_mode == "nominal" and controller is None)
+        if needs_ms and model_set is None:
+            path = resolve_path(s.model_set)
+            try:
+                model_set = load_model_set(path)
+            except ConfigError as exc:
+                why = f"feedforward {ff_mode!r} needs the model set: {exc.reason}"
+                raise ControllerError(exc.source, exc.key, why) from None
+            ms_src = str(path)
+        self.model_set = model_set
+        nominal = None
+        if controller is not None:
+            nominal = (controller.nominal.j, controller.nominal.c, controller.nominal.k)
+        self.ff: Feedforward = make_feedforward(
+            ff_mode, nominal=nominal, model_set=model_set, source=ms_src
+        )
+        self.velocity = VelocityEstimator(self.period_s, s.velocity_cutoff_hz, s.velocity_damping)
+        self.inner = PressureController(plant, s.pressure_gain_per_s)
+        self.safe_voltage = plant.valve.safe_voltage_V
+        self.p_demand = 0.0
+        self.p_demand_dot = 0.0
+        self.omega_est = 0.0
+        self.u_ff = 0.0
+        self.u_valve = self.safe_voltage
+        self.saturated = False
+
+    @property
+    def outer_kind(self) -> str:
+        return self.settings.outer
+
+    @property
+    def feedforward_mode(self) -> str:
+        return self.ff.mode
+
+    def reset(self, theta: float, p_bar: float, omega: float = 0.0) -> None:
+        """Bumpless start at the measured state: demand = measured p, reference = theta."""
+        self.velocity.reset(theta, omega)
+        u_ff = self.ff.eval(theta, 0.0, 0.0)
+        self.outer.reset(theta, theta, p_bar, u_ff)
+        self.p_demand = self.outer.u
+        self.p_demand_dot = 0.0
+        self.omega_est = omega
+        self.u_ff = u_ff
+        self.saturated = False
+
+    def step(self, r: float, rd: float, rdd: float, theta: float, p_bar: float) -> float:
+        """One tick: valve volts from reference (r, r', r'') and measured theta, p."""
+        omega = self.velocity.step(theta)
+        ff = self.ff
+        u_ff = ff.eval(r, rd, rdd)
+        outer = self.outer
+        p_d = outer.step(r, theta, u_ff)
+        sat = outer.saturated
+        p_d_dot = outer.demand_dot + (0.0 if sat else ff.u_ff_dot)
+        u = self.inner.step(p_d, p_d_dot, p_bar, theta, omega)
+        self.p_demand = p_d
+        self.p_demand_dot = p_d_dot
+        self.omega_est = omega
+        self.u_ff = u_ff
+        self.u_valve = u
+        self.saturated = sat
+        return u
+
+    def state_vector(self, out: np.ndarray) -> int:
+        """Fill ``out[:8]``: outer states, then the velocity filter's (theta, omega); NaN pads.
+
+        H-infinity: [xk_1..xk_n, xw, x1, x2]; PID: [integral, derivative, x1, x2].
+        Returns the number of meaningful entries.
+        """
+        m = min(len(out), STATE_VECTOR_LEN)
+        for i in range(m):
+            out[i] = np.nan
+        outer = self.outer
+        n_outer = outer.n + 1 if isinstance(outer, HinfController) else 2
+        k = 0
+        if n_outer + 2 <= m:
+            k = outer.state_vector(out, 0)
+        if k + 2 <= m:
+            out[k] = self.velocity.x1
+            out[k + 1] = self.velocity.x2
+            k += 2
+        return k

@@ -1,0 +1,183 @@
+"""Pressure feedforward of the 2-DOF outer loop: ``none | nominal | scheduled``.
+
+All three give p_ff [bar gauge] and its time derivative p_ff' [bar/s] (for the inner
+loop's p_d') from the reference r [rad], r' [rad/s], r'' [rad/s^2]:
+
+* ``none``:      p_ff = 0;
+* ``nominal``:   the nominal model's inverse, p_ff = j r'' + c r' + k r (the midrange
+  model the controller was designed for, reference/lsdp.md);
+* ``scheduled``: the identified static pressure-angle map at r plus the local model's
+  dynamics at the reference angle,
+
+      p_ff = p_static(r) + j(r) r'' + c(r) r'
+
+  where j(r), c(r) interpolate the model set linearly between the centres of the local
+  models' angle ranges (held constant beyond the first / last centre) and p_static is a
+  monotone cubic (PCHIP) through the static map (held beyond its ends). The model set's
+  spread in k is mostly this known dependence on angle, so the static map takes it out
+  of the feedback loop's hands.
+
+p_ff' leaves out the terms in r''' (the cosine transitions' r'' steps at the joints, so
+r''' is impulsive there): nominal p_ff' = c r'' + k r', scheduled
+p_ff' = p_static'(r) r' + c(r) r''.
+"""
+
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from pam_rt.control.hinf import ControllerError
+from pam_rt.control.model_set import ModelSet
+
+__all__ = [
+    "Feedforward",
+    "NoFeedforward",
+    "NominalFeedforward",
+    "ScheduledFeedforward",
+    "make_feedforward",
+    "midrange",
+]
+
+
+class Feedforward:
+    """Base: ``eval(r, rd, rdd) -> p_ff``; ``u_ff`` and ``u_ff_dot`` hold the last values."""
+
+    mode = "none"
+
+    def __init__(self) -> None:
+        self.u_ff = 0.0
+        self.u_ff_dot = 0.0
+
+    def eval(self, r: float, rd: float, rdd: float) -> float:
+        self.u_ff = 0.0
+        self.u_ff_dot = 0.0
+        return 0.0
+
+
+class NoFeedforward(Feedforward):
+    pass
+
+
+class NominalFeedforward(Feedforward):
+    mode = "nominal"
+
+    def __init__(self, j: float, c: float, k: float):
+        super().__init__()
+        self.j, self.c, self.k = float(j), float(c), float(k)
+
+    def eval(self, r: float, rd: float, rdd: float) -> float:
+        u = self.j * rdd + self.c * rd + self.k * r
+        self.u_ff = u
+        self.u_ff_dot = self.c * rdd + self.k * rd
+        return u
+
+
+class ScheduledFeedforward(Feedforward):
+    mode = "scheduled"
+
+    def __init__(self, model_set: ModelSet, source: str = "<model set>"):
+        super().__init__()
+        sm = model_set.static_map
+        if sm is None:
+            raise ControllerError(
+                source,
+                "static_map",
+                "feedforward 'scheduled' needs the model set's static pressure-angle map, "
+                "and this model set has none (identify one, or use 'nominal' / 'none')",
+            )
+        th = np.asarray(sm.theta, dtype=np.float64)
+        pb = np.asarray(sm.p_bar, dtype=np.float64)
+        pc = PchipInterpolator(th, pb)
+        coef = pc.c  # (4, n-1): p = c0 dx^3 + c1 dx^2 + c2 dx + c3 in each interval
+        self._sx = [float(v) for v in th]
+        self._c0 = [float(v) for v in coef[0]]
+        self._c1 = [float(v) for v in coef[1]]
+        self._c2 = [float(v) for v in coef[2]]
+        self._c3 = [float(v) for v in coef[3]]
+        ms = sorted(model_set.models, key=lambda m: 0.5 * (m.theta[0] + m.theta[1]))
+        self._mx = [0.5 * (m.theta[0] + m.theta[1]) for m in ms]
+        self._mj = [float(m.j) for m in ms]
+        self._mc = [float(m.c) for m in ms]
+        for a, b in zip(self._mx, self._mx[1:], strict=False):
+            if not b > a:
+                raise ControllerError(
+                    source, "models", "two local models share the same angle-range centre"
+                )
+
+    def static(self, r: float) -> tuple[float, float]:
+        """(p_static(r) [bar], dp_static/dr [bar/rad]); held constant beyond the map."""
+        x = self._sx
+        if r <= x[0]:
+            return self._c3[0], 0.0
+        n = len(x)
+        if r >= x[n - 1]:
+            i = n - 2
+            d = x[n - 1] - x[i]
+            return (((self._c0[i] * d + self._c1[i]) * d + self._c2[i]) * d + self._c3[i]), 0.0
+        i = bisect.bisect_right(x, r) - 1
+        d = r - x[i]
+        c0, c1, c2 = self._c0[i], self._c1[i], self._c2[i]
+        p = ((c0 * d + c1) * d + c2) * d + self._c3[i]
+        dp = (3.0 * c0 * d + 2.0 * c1) * d + c2
+        return p, dp
+
+    def local(self, r: float) -> tuple[float, float]:
+        """(j(r), c(r)) interpolated between the local models' range centres."""
+        x = self._mx
+        n = len(x)
+        if r <= x[0]:
+            return self._mj[0], self._mc[0]
+        if r >= x[n - 1]:
+            return self._mj[n - 1], self._mc[n - 1]
+        i = bisect.bisect_right(x, r) - 1
+        w = (r - x[i]) / (x[i + 1] - x[i])
+        return (
+            self._mj[i] + w * (self._mj[i + 1] - self._mj[i]),
+            self._mc[i] + w * (self._mc[i + 1] - self._mc[i]),
+        )
+
+    def eval(self, r: float, rd: float, rdd: float) -> float:
+        ps, dps = self.static(r)
+        j, c = self.local(r)
+        u = ps + j * rdd + c * rd
+        self.u_ff = u
+        self.u_ff_dot = dps * rd + c * rdd
+        return u
+
+
+def midrange(model_set: ModelSet) -> tuple[float, float, float]:
+    """Nominal (j, c, k): the midrange (max + min)/2 of each parameter (reference/lsdp.md)."""
+    js = [m.j for m in model_set.models]
+    cs = [m.c for m in model_set.models]
+    ks = [m.k for m in model_set.models]
+    return (
+        0.5 * (max(js) + min(js)),
+        0.5 * (max(cs) + min(cs)),
+        0.5 * (max(ks) + min(ks)),
+    )
+
+
+def make_feedforward(
+    mode: str,
+    *,
+    nominal: tuple[float, float, float] | None = None,
+    model_set: ModelSet | None = None,
+    source: str = "<model set>",
+) -> Feedforward:
+    """Build the feedforward ``mode``; ControllerError if its data is missing."""
+    if mode == "none":
+        return NoFeedforward()
+    if mode == "nominal":
+        if nominal is None:
+            if model_set is None:
+                raise ControllerError(source, "", "feedforward 'nominal' needs a nominal model")
+            nominal = midrange(model_set)
+        return NominalFeedforward(*nominal)
+    if mode == "scheduled":
+        if model_set is None:
+            raise ControllerError(source, "", "feedforward 'scheduled' needs a model set")
+        return ScheduledFeedforward(model_set, source)
+    raise ControllerError(source, "feedforward", f"unknown feedforward mode {mode!r}")

@@ -1,0 +1,169 @@
+"""Inner pressure loop: feedback linearisation of the muscle chamber (paper eq. 11-13).
+
+Units: pressures in bar gauge at the interface, Pa absolute inside; angles rad; volts.
+
+The law, one tick:
+
+1. external input (eq. 12): ``r = p_d' + Kp (p_d - p)`` [bar/s], the pressure rate the
+   chamber should have;
+2. required net mass flow from the chamber dynamics (eq. 3, p absolute):
+
+       p' = kappa / V(s) (R T mdot - p dV/ds s')
+       =>  mdot = (V r / kappa + p dV/ds s') / (R T)
+
+   with s = contraction(theta), s' = moment_arm(theta) * omega (the velocity estimate),
+   V including the dead volume: the twin's own physics functions, fed with the
+   calibration/ parameters (the model, which a perturbed twin does not follow exactly);
+3. the spool position delivering it. The net flow through the 5/3 valve at spool
+   position xi is
+
+       q(xi) = a_fill(xi) Phi(p_s -> p) - a_vent(xi) Phi(p -> p_atm),
+       Phi(up -> down) = p_up psi(p_down / p_up) / sqrt(R T)    [kg/(s m^2)]
+
+   (Saint-Venant with its choked branch, eq. 4-5), with the valve's effective-area
+   characteristic including the mid-position underlap leakage. For the present p,
+   q(xi) is monotone in xi (a_fill rises, a_vent falls), so it is inverted by bisection
+   on a table of (a_fill, a_vent) precomputed over a fine xi grid and linear
+   interpolation in the bracketing cell: no allocation per tick, and the leakage around
+   the centre is compensated automatically (holding a pressure needs a slightly negative
+   xi that balances supply leakage against exhaust leakage);
+4. volts = centre +- half_span * xi (``fill_side``), clamped to the command range.
+
+A demand the valve cannot deliver saturates the spool at +-1 (full open); ``saturated``
+says so.
+"""
+
+from __future__ import annotations
+
+from pam_rt.twin.mechanism import contraction_m, moment_arm_m
+from pam_rt.twin.muscle import dvolume_ds_m2, volume_m3
+from pam_rt.twin.params import PlantParams
+from pam_rt.twin.valve import mass_flow_kg_s, orifice_areas_m2
+
+__all__ = ["PressureController", "PA_PER_BAR", "XI_TABLE_POINTS"]
+
+PA_PER_BAR = 1e5
+#: Points of the spool-position table used to invert the flow map (odd: xi = 0 is one).
+XI_TABLE_POINTS = 801
+
+
+class PressureController:
+    """Feedback-linearising pressure controller: ``step(p_d, p_d_dot, p, theta, omega) -> V``.
+
+    ``kp_per_s`` is eq. 12's Kp [1/s]. After a step: ``r_bar_s`` (requested dp/dt),
+    ``mdot_kg_s`` (requested net mass flow), ``xi`` (spool position), ``u_volts``,
+    ``saturated`` (spool at +-1).
+    """
+
+    def __init__(self, plant: PlantParams, kp_per_s: float):
+        if not kp_per_s > 0.0:
+            raise ValueError(f"pressure loop gain must be > 0, got {kp_per_s}")
+        self.plant = plant
+        self.kp = float(kp_per_s)
+        v = plant.valve
+        g = v.gas
+        self._gas = g
+        self._bcrit = v.flow.b_critical
+        self._kappa = g.kappa
+        self._rt = g.R_J_per_kgK * g.T_K
+        self._patm = g.atmosphere_bar * PA_PER_BAR
+        self._ps = v.supply_bar * PA_PER_BAR + self._patm
+        cmd = v.command
+        self._centre = cmd.centre_V
+        self._span = cmd.half_span_V if cmd.fill_side == "above" else -cmd.half_span_V
+        self._vmin = cmd.min_V
+        self._vmax = cmd.max_V
+        n = XI_TABLE_POINTS
+        self._xi = [-1.0 + 2.0 * i / (n - 1) for i in range(n)]
+        areas = [orifice_areas_m2(x, v.flow) for x in self._xi]
+        self._af = [a[0] for a in areas]
+        self._av = [a[1] for a in areas]
+        self._n = n
+        self.r_bar_s = 0.0
+        self.mdot_kg_s = 0.0
+        self.xi = 0.0
+        self.u_volts = self.volts_for_xi(0.0)
+        self.saturated = False
+
+    # ----------------------------------------------------------------- pieces
+    def volts_for_xi(self, xi: float) -> float:
+        """Valve voltage for spool position xi, clamped to the command range."""
+        u = self._centre + self._span * xi
+        return self._vmin if u < self._vmin else (self._vmax if u > self._vmax else u)
+
+    def required_mass_flow(
+        self, rate_bar_s: float, p_bar: float, theta: float, omega: float
+    ) -> float:
+        """Net mass flow into the chamber [kg/s] that gives dp/dt = rate (eq. 3 solved)."""
+        mech = self.plant.mechanism
+        mus = self.plant.muscle
+        s = contraction_m(theta, mech)
+        sdot = moment_arm_m(theta, mech) * omega
+        p_abs = p_bar * PA_PER_BAR + self._patm
+        vol = volume_m3(s, mus)
+        dvdt = dvolume_ds_m2(s, mus) * sdot
+        return (vol * rate_bar_s * PA_PER_BAR / self._kappa + p_abs * dvdt) / self._rt
+
+    def flux_coefficients(self, p_bar: float) -> tuple[float, float]:
+        """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p."""
+        p_abs = p_bar * PA_PER_BAR + self._patm
+        g = self._gas
+        cf = mass_flow_kg_s(1.0, self._ps, p_abs, g, self._bcrit)
+        cv = mass_flow_kg_s(1.0, p_abs, self._patm, g, self._bcrit)
+        return cf, cv
+
+    def spool_for_flow(self, mdot: float, p_bar: float) -> float:
+        """Spool position in [-1, 1] whose net flow at pressure p is mdot (saturating)."""
+        cf, cv = self.flux_coefficients(p_bar)
+        af = self._af
+        av = self._av
+        n = self._n
+        lo = 0
+        hi = n - 1
+        q_lo = af[lo] * cf - av[lo] * cv
+        q_hi = af[hi] * cf - av[hi] * cv
+        if mdot <= q_lo:
+            self.saturated = mdot < q_lo
+            return -1.0
+        if mdot >= q_hi:
+            self.saturated = mdot > q_hi
+            return 1.0
+        self.saturated = False
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            q = af[mid] * cf - av[mid] * cv
+            if q <= mdot:
+                lo = mid
+                q_lo = q
+            else:
+                hi = mid
+                q_hi = q
+        xi = self._xi
+        dq = q_hi - q_lo
+        if dq <= 0.0:
+            return xi[lo]
+        return xi[lo] + (xi[hi] - xi[lo]) * (mdot - q_lo) / dq
+
+    # ----------------------------------------------------------------- per tick
+    def step(self, p_d: float, p_d_dot: float, p_bar: float, theta: float, omega: float) -> float:
+        """Valve volts for demand p_d [bar] (rate p_d_dot [bar/s]) at measured p [bar].
+
+        theta [rad] and omega [rad/s] (estimated) give the volume change of the chamber.
+        """
+        r = p_d_dot + self.kp * (p_d - p_bar)
+        mdot = self.required_mass_flow(r, p_bar, theta, omega)
+        xi = self.spool_for_flow(mdot, p_bar)
+        u = self.volts_for_xi(xi)
+        if u != u:  # NaN input (the supervisor faults on it): never command NaN volts
+            u = self.plant.valve.safe_voltage_V
+            self.saturated = True
+        self.r_bar_s = r
+        self.mdot_kg_s = mdot
+        self.xi = xi
+        self.u_volts = u
+        return u
+
+    def hold_volts(self, p_bar: float, theta: float) -> float:
+        """Voltage that holds pressure p at rest (leakage balanced): for tests and start-up."""
+        return self.volts_for_xi(self.spool_for_flow(0.0, p_bar))
+

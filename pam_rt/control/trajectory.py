@@ -1,0 +1,421 @@
+"""Reference trajectories: steady states joined by half-period cosine transitions.
+
+As in the paper's Section 4, every pair of neighbouring steady states is joined by
+
+    r(tau) = a + (b - a) (1 - cos(pi tau / D)) / 2,   0 <= tau <= D
+
+so position and velocity are continuous (the acceleration steps at the joints). Peak
+velocity |b - a| pi / (2 D), peak acceleration |b - a| pi^2 / (2 D^2).
+
+YAML (schema :class:`TrajectorySpec`), angles in rad (0 = horizontal, positive up)::
+
+    name: paper
+    kind: steps
+    start: 0.1          # first steady state (reached from the current angle by a transition)
+    dwell_s: 4.0        # default hold at each steady state, s
+    transition_s: 2.0   # default transition time, s
+    steps:
+      - angle: 1.27
+      - angle: 0.75
+        dwell_s: 5.0
+      - angle: 0.23
+        transition_s: 1.5
+
+A step's ``transition_s`` is the transition *into* it, its ``dwell_s`` the hold after it.
+The lead-in (current angle -> ``start``) uses ``lead_in_s`` (default: ``transition_s``)
+and is then held for ``dwell_s``.
+
+:class:`Trajectory` is the run-time object: :meth:`Trajectory.sample` is analytic and
+allocates nothing but the returned floats, and :meth:`Trajectory.to_array` /
+:meth:`Trajectory.from_array` pack it into flat float64 for the shared-memory mailbox.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from pam_rt.config import ConfigError, from_mapping, load, spec
+from pam_rt.control.settings import ControlSettings, TrajectoryLimits
+
+__all__ = [
+    "StepSpec",
+    "TrajectorySpec",
+    "TrajectoryError",
+    "Segment",
+    "Trajectory",
+    "load_trajectory",
+    "load_trajectory_text",
+    "trajectory_from_mapping",
+    "validate_spec",
+    "STEADY",
+    "CLIMB",
+    "DESCENT",
+]
+
+STEADY: Literal["steady"] = "steady"
+CLIMB: Literal["climb"] = "climb"
+DESCENT: Literal["descent"] = "descent"
+_KIND_CODE = {STEADY: 0.0, CLIMB: 1.0, DESCENT: 2.0}
+_CODE_KIND = {0: STEADY, 1: CLIMB, 2: DESCENT}
+#: Flat packing: [version, n_segments, then per segment _SEG_FIELDS floats].
+_PACK_VERSION = 1.0
+_SEG_FIELDS = 6  # kind, t0, t1, angle_from, angle_to, flags
+_FLAG_LEAD_IN = 1.0
+
+
+class TrajectoryError(ConfigError):
+    """A trajectory that does not fit the joint's limits (names the step and the limit)."""
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    #: Steady-state angle, rad.
+    angle: float
+    #: Hold after reaching it (default: the trajectory's dwell_s), s.
+    dwell_s: float | None = spec(default=None, ge=0.0)
+    #: Transition into it (default: the trajectory's transition_s), s.
+    transition_s: float | None = spec(default=None, gt=0.0)
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    name: str
+    kind: Literal["steps"]
+    #: First steady state, rad; reached from the current angle by the lead-in.
+    start: float
+    dwell_s: float = spec(ge=0.0)
+    transition_s: float = spec(gt=0.0)
+    steps: tuple[StepSpec, ...] = ()
+    #: Duration of the lead-in transition from the current angle to ``start`` (default:
+    #: ``transition_s``), s.
+    lead_in_s: float | None = spec(default=None, gt=0.0)
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a trajectory: ``steady`` hold or cosine ``climb`` / ``descent``.
+
+    Times in s from the trajectory's start, angles in rad. ``lead_in`` marks the
+    transition from wherever the joint was to the first steady state (metrics skip it).
+    """
+
+    kind: Literal["steady", "climb", "descent"]
+    t0: float
+    t1: float
+    angle_from: float
+    angle_to: float
+    lead_in: bool = False
+
+    @property
+    def duration_s(self) -> float:
+        return self.t1 - self.t0
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _limits_of(limits: TrajectoryLimits | ControlSettings | None) -> TrajectoryLimits:
+    if limits is None:
+        return TrajectoryLimits()
+    if isinstance(limits, ControlSettings):
+        return limits.trajectory
+    return limits
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def validate_spec(
+    spec_: TrajectorySpec, limits: TrajectoryLimits | ControlSettings | None, source: str
+) -> None:
+    """Check every steady state and every transition against ``limits``.
+
+    Raises :class:`TrajectoryError` naming the step (``steps[i]`` or ``start``) and the
+    limit it breaks. The lead-in is checked when the trajectory is built (it depends on
+    the angle the joint is at).
+    """
+    lim = _limits_of(limits)
+    angles = [spec_.start] + [s.angle for s in spec_.steps]
+    keys = ["start"] + [f"steps[{i}].angle" for i in range(len(spec_.steps))]
+    for a, key in zip(angles, keys, strict=True):
+        if not lim.angle_min_rad <= a <= lim.angle_max_rad:
+            raise TrajectoryError(
+                source,
+                key,
+                f"angle {_fmt(a)} rad is outside the soft limits "
+                f"{_fmt(lim.angle_min_rad)}..{_fmt(lim.angle_max_rad)} rad",
+            )
+    prev = spec_.start
+    total = (spec_.lead_in_s or spec_.transition_s) + spec_.dwell_s
+    for i, st in enumerate(spec_.steps):
+        d = st.transition_s if st.transition_s is not None else spec_.transition_s
+        key = f"steps[{i}]"
+        _check_transition(prev, st.angle, d, lim, source, key)
+        total += d + (st.dwell_s if st.dwell_s is not None else spec_.dwell_s)
+        prev = st.angle
+    if total > lim.max_duration_s:
+        raise TrajectoryError(
+            source,
+            "",
+            f"duration {_fmt(total)} s exceeds the limit {_fmt(lim.max_duration_s)} s",
+        )
+
+
+def _check_transition(
+    a: float, b: float, d: float, lim: TrajectoryLimits, source: str, key: str
+) -> None:
+    v = abs(b - a) * math.pi / (2.0 * d)
+    acc = abs(b - a) * math.pi**2 / (2.0 * d * d)
+    if v > lim.max_velocity_rad_s * (1.0 + 1e-12):
+        dmin = abs(b - a) * math.pi / (2.0 * lim.max_velocity_rad_s)
+        raise TrajectoryError(
+            source,
+            key,
+            f"transition {_fmt(a)} -> {_fmt(b)} rad in {_fmt(d)} s peaks at {_fmt(v)} rad/s, "
+            f"above the velocity limit {_fmt(lim.max_velocity_rad_s)} rad/s "
+            f"(needs transition_s >= {_fmt(dmin)})",
+        )
+    if acc > lim.max_accel_rad_s2 * (1.0 + 1e-12):
+        dmin = math.sqrt(abs(b - a) * math.pi**2 / (2.0 * lim.max_accel_rad_s2))
+        raise TrajectoryError(
+            source,
+            key,
+            f"transition {_fmt(a)} -> {_fmt(b)} rad in {_fmt(d)} s peaks at {_fmt(acc)} "
+            f"rad/s^2, above the acceleration limit {_fmt(lim.max_accel_rad_s2)} rad/s^2 "
+            f"(needs transition_s >= {_fmt(dmin)})",
+        )
+
+
+def load_trajectory(
+    path: str | Path, limits: TrajectoryLimits | ControlSettings | None = None
+) -> TrajectorySpec:
+    """Load and validate a trajectory YAML file (errors name file, step and limit)."""
+    sp = load(path, TrajectorySpec)
+    validate_spec(sp, limits, str(path))
+    return sp
+
+
+def trajectory_from_mapping(
+    data: object,
+    limits: TrajectoryLimits | ControlSettings | None = None,
+    source: str = "<memory>",
+) -> TrajectorySpec:
+    """Validate already-parsed trajectory data (e.g. JSON from the socket)."""
+    sp = from_mapping(data, TrajectorySpec, source=source)
+    validate_spec(sp, limits, source)
+    return sp
+
+
+def load_trajectory_text(
+    text: str,
+    limits: TrajectoryLimits | ControlSettings | None = None,
+    source: str = "<trajectory>",
+) -> TrajectorySpec:
+    """Validate trajectory YAML received as text (the daemon gets it over its socket).
+
+    YAML is parsed by :mod:`pam_rt.config` only; as that module reads files, the text is
+    written to a private temporary file first. Errors name ``source``.
+    """
+    fd, tmp = tempfile.mkstemp(prefix="pam_rt_traj_", suffix=".yaml")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        try:
+            sp = load(tmp, TrajectorySpec)
+        except ConfigError as exc:
+            raise ConfigError(source, exc.key, exc.reason) from None
+    finally:
+        os.unlink(tmp)
+    validate_spec(sp, limits, source)
+    return sp
+
+
+# --------------------------------------------------------------------------- run time
+
+
+def _kind(a: float, b: float) -> Literal["steady", "climb", "descent"]:
+    if b > a:
+        return CLIMB
+    if b < a:
+        return DESCENT
+    return STEADY
+
+
+class Trajectory:
+    """A built trajectory: a time-ordered list of :class:`Segment` s starting at t = 0.
+
+    Before t = 0 and after :attr:`duration_s` it holds its first / last angle.
+    """
+
+    __slots__ = ("segments", "duration_s", "name", "_k", "_t0", "_t1", "_a", "_b", "_n")
+
+    def __init__(self, segments: list[Segment] | tuple[Segment, ...], name: str = ""):
+        if not segments:
+            raise ValueError("a trajectory needs at least one segment")
+        self.segments: tuple[Segment, ...] = tuple(segments)
+        for s in self.segments:
+            if not (math.isfinite(s.t0) and math.isfinite(s.t1) and s.t1 >= s.t0):
+                raise ValueError(f"segment times must be finite and t1 >= t0, got {s}")
+            if not (math.isfinite(s.angle_from) and math.isfinite(s.angle_to)):
+                raise ValueError(f"segment angles must be finite, got {s}")
+        self.duration_s = float(self.segments[-1].t1)
+        self.name = name
+        # Flat per-segment lists of floats: sample() reads these, never the dataclasses.
+        self._t0 = [float(s.t0) for s in self.segments]
+        self._t1 = [float(s.t1) for s in self.segments]
+        self._a = [float(s.angle_from) for s in self.segments]
+        self._b = [float(s.angle_to) for s in self.segments]
+        self._n = len(self.segments)
+        self._k = 0  # cursor: the segment of the last sample (time normally moves forward)
+
+    # ------------------------------------------------------------ constructors
+    @classmethod
+    def build(
+        cls,
+        spec_: TrajectorySpec,
+        theta_now: float,
+        limits: TrajectoryLimits | ControlSettings | None = None,
+    ) -> Trajectory:
+        """Segments of ``spec_`` with a lead-in from ``theta_now`` to ``spec_.start``.
+
+        With ``limits``, the lead-in is checked against the velocity and acceleration
+        limits too (raises :class:`TrajectoryError`).
+        """
+        lead = spec_.lead_in_s if spec_.lead_in_s is not None else spec_.transition_s
+        if limits is not None:
+            lim = _limits_of(limits)
+            _check_transition(theta_now, spec_.start, lead, lim, spec_.name, "lead_in")
+        segs: list[Segment] = []
+        t = 0.0
+        k0 = _kind(theta_now, spec_.start)
+        segs.append(Segment(k0, t, t + lead, theta_now, spec_.start, True))
+        t += lead
+        if spec_.dwell_s > 0.0:
+            segs.append(Segment(STEADY, t, t + spec_.dwell_s, spec_.start, spec_.start))
+            t += spec_.dwell_s
+        prev = spec_.start
+        for st in spec_.steps:
+            d = st.transition_s if st.transition_s is not None else spec_.transition_s
+            segs.append(Segment(_kind(prev, st.angle), t, t + d, prev, st.angle))
+            t += d
+            dw = st.dwell_s if st.dwell_s is not None else spec_.dwell_s
+            if dw > 0.0:
+                segs.append(Segment(STEADY, t, t + dw, st.angle, st.angle))
+                t += dw
+            prev = st.angle
+        return cls(segs, name=spec_.name)
+
+    @classmethod
+    def ramp(cls, theta_now: float, theta_target: float, speed_rad_s: float) -> Trajectory:
+        """One cosine transition whose peak velocity is ``speed_rad_s``, then hold.
+
+        Used for STOPPING (ramp the joint down before venting). Duration
+        |target - now| pi / (2 speed); zero distance gives a pure hold.
+        """
+        if not speed_rad_s > 0.0:
+            raise ValueError(f"ramp speed must be > 0, got {speed_rad_s}")
+        dist = abs(theta_target - theta_now)
+        if dist == 0.0:
+            return cls.hold(theta_target)
+        d = dist * math.pi / (2.0 * speed_rad_s)
+        return cls(
+            [Segment(_kind(theta_now, theta_target), 0.0, d, theta_now, theta_target)],
+            name="ramp",
+        )
+
+    @classmethod
+    def hold(cls, theta: float) -> Trajectory:
+        """Hold ``theta`` forever (duration 0: every sample returns (theta, 0, 0))."""
+        return cls([Segment(STEADY, 0.0, 0.0, theta, theta)], name="hold")
+
+    # ------------------------------------------------------------ evaluation
+    def sample(self, t: float) -> tuple[float, float, float]:
+        """(r [rad], r' [rad/s], r'' [rad/s^2]) at ``t`` seconds from the start."""
+        t0 = self._t0
+        t1 = self._t1
+        k = self._k
+        n = self._n
+        if t <= t0[0]:
+            k = 0
+            a = self._a[0]
+            self._k = 0
+            return a, 0.0, 0.0
+        if t >= t1[n - 1]:
+            self._k = n - 1
+            return self._b[n - 1], 0.0, 0.0
+        while k < n - 1 and t >= t1[k]:
+            k += 1
+        while k > 0 and t < t0[k]:
+            k -= 1
+        self._k = k
+        a = self._a[k]
+        b = self._b[k]
+        d = t1[k] - t0[k]
+        if a == b or d <= 0.0:
+            return b, 0.0, 0.0
+        w = math.pi / d
+        x = w * (t - t0[k])
+        h = 0.5 * (b - a)
+        return a + h * (1.0 - math.cos(x)), h * w * math.sin(x), h * w * w * math.cos(x)
+
+    def segment_index(self, t: float) -> int:
+        """Index of the segment containing ``t`` (clamped to the first / last)."""
+        self.sample(t)
+        return self._k
+
+    def steady_states(self) -> list[Segment]:
+        """The steady segments (the paper's numbered steady states), lead-in excluded."""
+        return [s for s in self.segments if s.kind == STEADY and s.duration_s > 0.0]
+
+    # ------------------------------------------------------------ packing
+    def to_array(self) -> np.ndarray:
+        """Flat float64: [version, n, (kind, t0, t1, from, to, flags) * n]."""
+        out = np.empty(2 + _SEG_FIELDS * self._n, dtype=np.float64)
+        out[0] = _PACK_VERSION
+        out[1] = float(self._n)
+        for i, s in enumerate(self.segments):
+            j = 2 + _SEG_FIELDS * i
+            out[j : j + _SEG_FIELDS] = (
+                _KIND_CODE[s.kind],
+                s.t0,
+                s.t1,
+                s.angle_from,
+                s.angle_to,
+                _FLAG_LEAD_IN if s.lead_in else 0.0,
+            )
+        return out
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> Trajectory:
+        """Inverse of :meth:`to_array` (extra trailing elements are ignored)."""
+        a = np.asarray(a, dtype=np.float64)
+        if a.ndim != 1 or a.size < 2 or a[0] != _PACK_VERSION:
+            raise ValueError("not a packed trajectory (bad header)")
+        n = int(a[1])
+        if n < 1 or a.size < 2 + _SEG_FIELDS * n:
+            raise ValueError(f"packed trajectory truncated: {n} segments, {a.size} values")
+        segs = []
+        for i in range(n):
+            j = 2 + _SEG_FIELDS * i
+            k, t0, t1, fa, fb, fl = (float(v) for v in a[j : j + _SEG_FIELDS])
+            if int(k) not in _CODE_KIND:
+                raise ValueError(f"packed trajectory: segment {i} has unknown kind {k}")
+            segs.append(Segment(_CODE_KIND[int(k)], t0, t1, fa, fb, fl == _FLAG_LEAD_IN))
+        return cls(segs)
+
+    @staticmethod
+    def packed_size(n_segments: int) -> int:
+        """Number of float64 values :meth:`to_array` needs for ``n_segments``."""
+        return 2 + _SEG_FIELDS * n_segments
+
+    def __repr__(self) -> str:
+        return f"Trajectory({self.name!r}, {self._n} segments, {self.duration_s:.3f} s)"
