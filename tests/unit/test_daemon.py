@@ -1,0 +1,196 @@
+"""The manager against a stand-in control process (tests/unit/test_daemon_fakeloop.py):
+requests, validation before the loop, run segmentation, supervision, shutdown."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pam_rt.ipc import Client, DaemonError
+from pam_rt.runtime import recorder as rec
+
+FAKE = Path(__file__).with_name("test_daemon_fakeloop.py")
+
+_TRAJ = textwrap.dedent("""\
+    name: short
+    kind: steps
+    start: 0.2
+    dwell_s: 0.2
+    transition_s: 0.5
+    steps:
+      - angle: 0.4
+""")
+
+_RUNNER = """
+import sys
+from pam_rt.daemon import Manager
+from pam_rt.settings import load_settings
+cfg, sock, state, prefix, fake = sys.argv[1:6]
+m = Manager(cfg, load_settings(cfg), socket_path=sock, state_dir=state, shm_prefix=prefix,
+            control_argv=[sys.executable, fake, "--shm-prefix", prefix, "--speed", "5"])
+sys.exit(m.run())
+"""
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(textwrap.dedent("""\
+        hal:
+          backend: sim
+          sim: {clock: virtual}
+        daemon:
+          run_tail_s: 0.05
+    """))
+    sock = tmp_path / "d.sock"
+    prefix = f"pamrt_ut_{os.getpid()}_{tmp_path.name[-8:]}"
+    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, str(cfg), str(sock),
+                             str(tmp_path / "state"), prefix, str(FAKE)],
+                            stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not sock.exists():
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() - t0 < 20, "daemon did not come up"
+        time.sleep(0.02)
+    proc.sock, proc.state_dir, proc.prefix = sock, tmp_path / "state", prefix
+    yield proc
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+
+
+def _wait_run_end(c, rid, timeout=20):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        last = c.request("status")["last_run"]
+        if last and last["id"] == rid:
+            return last
+        time.sleep(0.05)
+    raise AssertionError("run did not end")
+
+
+def test_trajectory_run_recorded_and_segmented(daemon):
+    with Client(daemon.sock) as c:
+        assert c.request("status")["state"] == "IDLE"
+        c.request("hold")
+        res = c.request("start", trajectory=_TRAJ, source="short.yaml")
+        with pytest.raises(DaemonError) as e:  # a second start while tracking
+            c.request("start", trajectory=_TRAJ)
+        assert e.value.code == "BUSY"
+        last = _wait_run_end(c, res["run_id"])
+        assert last["end_state"] == "HOLD" and last["fault"] is None
+        runs = c.request("runs")["runs"]
+    header, data = rec.load_run(daemon.state_dir, res["run_id"])
+    assert header["complete"] and header["trajectory"]["name"] == "short"
+    assert header["trajectory"]["yaml"] == _TRAJ and header["rate_hz"] == 1000.0
+    assert header["units"]["theta"] == "rad" and header["settings"]["hash"].startswith("sha256:")
+    # every tick, consecutive, starting with the first TRACKING tick, ending with the tail
+    assert np.all(np.diff(data["tick"]) == 1)
+    assert data["state"][0] == 2 and data["state"][-1] == 1
+    n_tracking = int(np.sum(data["state"] == 2))
+    assert abs(n_tracking - res["duration_s"] * 1000) <= 2
+    assert np.sum(data["state"] == 1) == 50  # run_tail_s 0.05 at 1 kHz
+    assert [r["id"] for r in runs] == [res["run_id"]]
+
+
+@pytest.mark.parametrize(
+    "args, code",
+    [
+        ({"trajectory": "name: x\nkind: steps\nstart: 3.0\ndwell_s: 1\ntransition_s: 1\n"},
+         "INVALID_TRAJECTORY"),
+        ({"trajectory": "::: not yaml"}, "INVALID_TRAJECTORY"),
+        ({"trajectory": "name: x\nkind: steps\nstart: 0.3\ndwell_s: 1\ntransition_s: 0.01\n"},
+         "INVALID_TRAJECTORY"),  # the lead-in from 0.1 rad is too fast
+        ({}, "BAD_REQUEST"),
+        ({"trajectory": 5}, "BAD_REQUEST"),
+        ({"trajectory": _TRAJ, "bogus": 1}, "BAD_REQUEST"),
+        ({"path": "/nonexistent/t.yaml"}, "INVALID_TRAJECTORY"),
+    ],
+)
+def test_invalid_start_changes_nothing(daemon, args, code):
+    with Client(daemon.sock) as c:
+        before = c.request("status")
+        with pytest.raises(DaemonError) as e:
+            c.request("start", **args)
+        assert e.value.code == code, e.value.message
+        time.sleep(0.05)
+        after = c.request("status")
+    assert after["state"] == before["state"] == "IDLE"
+    assert after["run"] is None and after["last_run"] is None
+    assert not (daemon.state_dir / "runs").exists() or not any(
+        (daemon.state_dir / "runs").iterdir())
+
+
+def test_bad_requests(daemon):
+    with Client(daemon.sock) as c:
+        for cmd, kw, code in [("fly", {}, "UNKNOWN_COMMAND"), ("hold", {"angle_rad": 9.0},
+                              "NOT_ALLOWED"), ("hold", {"angle_rad": "up"}, "BAD_REQUEST"),
+                              ("stop", {"x": 1}, "BAD_REQUEST"),
+                              ("export", {"run": "nope"}, "NOT_FOUND")]:
+            with pytest.raises(DaemonError) as e:
+                c.request(cmd, **kw)
+            assert e.value.code == code, (cmd, e.value.message)
+        assert c.request("status")["state"] == "IDLE"
+
+
+def test_stop_during_run_ends_it(daemon):
+    with Client(daemon.sock) as c:
+        res = c.request("start", trajectory=_TRAJ)
+        time.sleep(0.1)
+        c.request("stop")
+        last = _wait_run_end(c, res["run_id"])
+    assert last["end_state"] == "IDLE"
+    _, data = rec.load_run(daemon.state_dir, res["run_id"])
+    assert 3 in set(data["state"].tolist())  # STOPPING is part of the run
+
+
+def test_control_death_latches_fault_and_reset_recovers(daemon):
+    with Client(daemon.sock) as c:
+        res = c.request("start", trajectory=_TRAJ)
+        pid = c.request("status")["control_pid"]
+        os.kill(pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        while c.request("status")["state"] != "FAULT":
+            assert time.monotonic() - t0 < 5
+            time.sleep(0.02)
+        st = c.request("status")
+        assert st["fault"] == "CONTROL_PROCESS_DIED" and not st["control_alive"]
+        assert "signal 9" in st["fault_reason"]
+        assert st["last_run"]["id"] == res["run_id"]
+        assert st["last_run"]["end_state"] == "FAULT"
+        with pytest.raises(DaemonError) as e:
+            c.request("hold")
+        assert e.value.code == "FAULTED"
+        c.request("reset")
+        st = c.request("status")
+        assert st["state"] == "IDLE" and st["control_alive"] and st["control_pid"] != pid
+    header, _ = rec.load_run(daemon.state_dir, res["run_id"])
+    assert header["fault"] == "CONTROL_PROCESS_DIED"
+
+
+def test_sigterm_exits_0_and_unlinks(daemon):
+    with Client(daemon.sock) as c:
+        rid = c.request("start", trajectory=_TRAJ)["run_id"]
+    time.sleep(0.1)
+    daemon.send_signal(signal.SIGTERM)
+    assert daemon.wait(10) == 0
+    assert not daemon.sock.exists()
+    assert not any(p.startswith(daemon.prefix) for p in os.listdir("/dev/shm"))
+    header, data = rec.load_run(daemon.state_dir, rid)
+    assert header["complete"] and len(data) > 0
+    assert json.dumps(header)  # still JSON
+
+
+def test_shutdown_request(daemon):
+    with Client(daemon.sock) as c:
+        c.request("shutdown")
+    assert daemon.wait(10) == 0
