@@ -94,3 +94,52 @@ def fail_with(code: int) -> Callable:
         raise DaqError(f"Simulated NI-DAQmx error {code}.", code)
 
     return raiser
+
+
+#: NI-DAQmx device attribute ids used by nidaqmx.system.Device (nidaqmx 1.7.0).
+_PRODUCT_TYPE, _CHASSIS, _SLOT, _SERIAL, _CATEGORY, _SIMULATED = (
+    0x631, 0x29B7, 0x29B8, 0x632, 0x29A9, 0x22CA,
+)
+
+
+def fake_devices(interp: mock.Mock, devices: dict[str, tuple[str, str | None, int | None]]):
+    """Make the interpreter report ``{name: (product_type, chassis, slot)}`` devices
+    (chassis None = the chassis itself), all simulated."""
+    from nidaqmx.constants import ProductCategory
+
+    interp.get_system_info_attribute_string.return_value = ", ".join(devices)
+
+    def string_attr(name, attr):
+        ptype, chassis, _slot = devices[name]
+        if attr == _PRODUCT_TYPE:
+            return ptype
+        if attr == _CHASSIS and chassis is not None:
+            return chassis
+        raise DaqError("Specified property is not supported by the device.", -200197)
+
+    def uint_attr(name, attr):
+        _ptype, chassis, slot = devices[name]
+        if attr == _SLOT and chassis is not None:
+            return slot
+        if attr == _SERIAL:
+            return 0
+        raise DaqError("Specified property is not supported by the device.", -200197)
+
+    def int_attr(name, attr):
+        assert attr == _CATEGORY
+        chassis = devices[name][1]
+        cat = ProductCategory.C_SERIES_MODULE if chassis else ProductCategory.COMPACT_DAQ_CHASSIS
+        return cat.value
+
+    interp.get_device_attribute_string.side_effect = string_attr
+    interp.get_device_attribute_uint32.side_effect = uint_attr
+    interp.get_device_attribute_int32.side_effect = int_attr
+    interp.get_device_attribute_bool.return_value = True
+
+
+#: The rig as config/rig.yaml describes it.
+RIG_DEVICES = {
+    "cDAQ1": ("cDAQ-9178", None, None),
+    "cDAQ1Mod1": ("NI 9269", "cDAQ1", 1),
+    "cDAQ1Mod2": ("NI 9205", "cDAQ1", 2),
+}

@@ -1,0 +1,246 @@
+"""``pam-rt hw-check``: is the NI rig there, wired as configured, and how fast can it go?
+
+Lists the NI-DAQmx devices, checks the chassis and the two modules (type, chassis,
+slot) against ``hal.daqmx``, reads each transducer once (volts and engineering units
+via calibration/sensors.yaml), times ``cycles`` read+write round trips (the valve is
+written its safe voltage every cycle, so nothing moves) and recommends the highest
+candidate loop rate whose period leaves margin: p99.9 round trip <= margin_frac x
+period. Exit 0 only if everything checks out (layout, plausible readings, configured
+``loop.rate_hz`` within the margin).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.progress import BarColumn, Progress, TextColumn
+from rich.table import Table
+
+from pam_rt.commands._common import CONFIG_DIR, CommandError, add_json_flag, console, emit
+from pam_rt.config import load
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError
+from pam_rt.hal.daqmx_settings import DaqmxSettings
+from pam_rt.twin.params import Sensor, SensorsParams, ValveParams
+
+DEFAULT_RIG_CONFIG = CONFIG_DIR / "rig.yaml"
+#: Cycles per progress-bar refresh (the refresh happens between timed cycles).
+_PROGRESS_CHUNK = 100
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "hw-check",
+        help="check the NI cDAQ rig: devices, slots, sensors, read+write round trip",
+        description=__doc__.split("\n\n", 1)[1],
+    )
+    p.add_argument("--config", default=str(DEFAULT_RIG_CONFIG), help="rig configuration")
+    p.add_argument(
+        "--cycles", type=int, default=None, help="read+write cycles to time "
+        "(default hal.daqmx.hw_check.cycles)"
+    )
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+# --------------------------------------------------------------------------- pieces
+
+
+def load_rig(config: str | Path) -> tuple[Any, DaqmxSettings, ValveParams, SensorsParams]:
+    """Settings, their ``hal.daqmx`` section, valve and sensor calibration."""
+    from pam_rt.settings import load_settings
+
+    settings = load_settings(config)
+    daqmx = settings.hal.daqmx
+    if daqmx is None:
+        raise CommandError(f"{config}: hal.daqmx: missing (this is not a rig configuration)")
+    cal = Path(settings.calibration_dir)
+    valve = load(cal / "valve.yaml", ValveParams)
+    sensors = load(cal / "sensors.yaml", SensorsParams)
+    return settings, daqmx, valve, sensors
+
+
+def to_units(sensor: Sensor, volts: float) -> float:
+    """Engineering value of a reading: (V - offset_V) / gain_V_per_unit."""
+    return (volts - sensor.offset_V) / sensor.gain_V_per_unit
+
+
+def time_round_trips(hal: Hal, cycles: int, volts: float, progress=None) -> np.ndarray:
+    """Seconds per read+write pair, ``cycles`` of them (writes ``volts`` every time)."""
+    buf = np.zeros(N_AI)
+    dt = np.empty(cycles, dtype=np.int64)
+    clock = time.perf_counter_ns
+    done = 0
+    while done < cycles:
+        n = min(_PROGRESS_CHUNK, cycles - done)
+        for i in range(done, done + n):
+            t0 = clock()
+            hal.read(buf)
+            hal.write(volts)
+            dt[i] = clock() - t0
+        done += n
+        if progress is not None:
+            progress(done)
+    return dt.astype(np.float64) * 1e-9
+
+
+def round_trip_stats(dt_s: np.ndarray) -> dict[str, float]:
+    """p50/p99/p99.9/max/mean in microseconds."""
+    us = dt_s * 1e6
+    p50, p99, p999 = np.percentile(us, [50.0, 99.0, 99.9])
+    return {
+        "cycles": int(us.size),
+        "p50_us": float(p50),
+        "p99_us": float(p99),
+        "p99_9_us": float(p999),
+        "max_us": float(us.max()),
+        "mean_us": float(us.mean()),
+    }
+
+
+def recommend_rate(p999_s: float, candidates_hz: tuple[float, ...], margin_frac: float):
+    """Highest candidate rate whose period is at least p99.9 / margin_frac (None if none)."""
+    fits = [r for r in candidates_hz if p999_s <= margin_frac / r]
+    return max(fits) if fits else None
+
+
+def hw_check(
+    settings, daqmx: DaqmxSettings, valve: ValveParams, sensors: SensorsParams, cycles: int,
+    progress=None,
+) -> dict[str, Any]:
+    """Run the whole check; returns the report (``report["ok"]``). Raises HalError."""
+    from pam_rt.hal.daqmx import DaqmxHal
+    from pam_rt.hal.daqmx_inventory import check_layout, list_devices
+
+    devices = list_devices()
+    checks = check_layout(daqmx, devices)
+    report: dict[str, Any] = {
+        "devices": [d.__dict__ for d in devices],
+        "checks": [c.__dict__ for c in checks],
+        "sensors": None,
+        "round_trip": None,
+        "configured_rate_hz": settings.loop.rate_hz,
+        "recommended_rate_hz": None,
+        "margin_frac": daqmx.hw_check.margin_frac,
+        "ok": False,
+    }
+    if not all(c.ok for c in checks):
+        return report
+
+    raw = np.zeros(N_AI)
+    with DaqmxHal(daqmx, valve) as hal:
+        hal.read(raw)
+        readings = {}
+        for key, idx in (("pressure", AI_PRESSURE), ("angle", AI_ANGLE)):
+            s: Sensor = getattr(sensors, key)
+            v = float(raw[idx])
+            lo, hi = s.plausible_V
+            readings[key] = {
+                "channel": getattr(daqmx, key).physical_channel,
+                "volts": v,
+                "value": to_units(s, v),
+                "unit": s.unit,
+                "plausible": bool(lo <= v <= hi),
+                "plausible_V": [lo, hi],
+            }
+        dt = time_round_trips(hal, cycles, hal.safe_voltage, progress)
+    stats = round_trip_stats(dt)
+    rec = recommend_rate(stats["p99_9_us"] * 1e-6, daqmx.hw_check.candidate_rates_hz,
+                         daqmx.hw_check.margin_frac)
+    rate_ok = stats["p99_9_us"] * 1e-6 <= daqmx.hw_check.margin_frac / settings.loop.rate_hz
+    report.update(
+        sensors=readings,
+        round_trip=stats,
+        recommended_rate_hz=rec,
+        configured_rate_ok=rate_ok,
+        ok=bool(rate_ok and all(r["plausible"] for r in readings.values())),
+    )
+    return report
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def run(args: argparse.Namespace) -> int:
+    settings, daqmx, valve, sensors = load_rig(args.config)
+    cycles = args.cycles if args.cycles is not None else daqmx.hw_check.cycles
+    if cycles < 10:
+        raise CommandError(f"--cycles must be >= 10, got {cycles}")
+    show = not getattr(args, "json", False)
+    try:
+        if show:
+            with Progress(
+                TextColumn("timing read+write"), BarColumn(), TextColumn("{task.completed}"),
+                console=console, auto_refresh=False, transient=True,
+            ) as bar:
+                task = bar.add_task("rt", total=cycles)
+
+                def progress(done: int) -> None:
+                    bar.update(task, completed=done)
+                    bar.refresh()
+
+                report = hw_check(settings, daqmx, valve, sensors, cycles, progress)
+        else:
+            report = hw_check(settings, daqmx, valve, sensors, cycles)
+    except HalError as exc:
+        raise CommandError(str(exc), 2) from None
+    report["config"] = str(args.config)
+    emit(args, report, lambda: _render(report))
+    return 0 if report["ok"] else 1
+
+
+def _mark(ok: bool) -> str:
+    return "[green]ok[/]" if ok else "[bold red]FAIL[/]"
+
+
+def _render(r: dict[str, Any]) -> None:
+    t = Table(title="NI-DAQmx devices")
+    for col in ("name", "product type", "category", "chassis", "slot", "simulated"):
+        t.add_column(col)
+    for d in r["devices"]:
+        t.add_row(
+            d["name"], d["product_type"], d["category"], str(d["chassis"] or ""),
+            str(d["slot"] or ""), "yes" if d["simulated"] else "no",
+        )
+    console.print(t)
+    t = Table(title=f"layout ({r['config']})")
+    t.add_column("check")
+    t.add_column("")
+    t.add_column("found")
+    for c in r["checks"]:
+        t.add_row(c["what"], _mark(c["ok"]), c["detail"])
+    console.print(t)
+    if r["sensors"] is not None:
+        t = Table(title="sensors (one reading)")
+        for col in ("sensor", "channel", "volts", "value", "plausible window"):
+            t.add_column(col)
+        for key, s in r["sensors"].items():
+            t.add_row(
+                key, s["channel"], f"{s['volts']:.4f} V", f"{s['value']:.4f} {s['unit']}",
+                f"{s['plausible_V'][0]}..{s['plausible_V'][1]} V  {_mark(s['plausible'])}",
+            )
+        console.print(t)
+    if r["round_trip"] is not None:
+        st = r["round_trip"]
+        t = Table(title=f"read+write round trip ({st['cycles']} cycles)")
+        for col in ("p50", "p99", "p99.9", "max", "mean"):
+            t.add_column(col, justify="right")
+        t.add_row(*(f"{st[k]:.0f} us" for k in ("p50_us", "p99_us", "p99_9_us", "max_us",
+                                                "mean_us")))
+        console.print(t)
+        rec = r["recommended_rate_hz"]
+        pct = round(100 * r["margin_frac"])
+        console.print(
+            f"recommended loop rate: [bold]{rec:g} Hz[/] (p99.9 <= {pct} % of the period)"
+            if rec
+            else f"[bold red]no candidate rate keeps p99.9 within {pct} % of its period[/]"
+        )
+        console.print(
+            f"configured loop.rate_hz: {r['configured_rate_hz']:g} Hz "
+            f"{_mark(r['configured_rate_ok'])}"
+        )
+    verdict = "[green]all good[/]" if r["ok"] else "[bold red]problems found[/]"
+    console.print(f"hw-check: {verdict}")

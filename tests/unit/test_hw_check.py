@@ -1,0 +1,107 @@
+"""``pam-rt hw-check``: no-driver path as a subprocess, full check over the autospec'd API."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.cli import main
+from pam_rt.commands.hw_check import recommend_rate, round_trip_stats
+from tests.hil_daqmx.fake_interpreter import RIG_DEVICES, FakeAi, daqmx_interpreter, fake_devices
+
+RIG = str(REPO_ROOT / "config" / "rig.yaml")
+CANDIDATES = (1000.0, 500.0, 400.0, 250.0, 200.0, 100.0, 50.0)  # as in config/rig.yaml
+
+
+def _driver_installed() -> bool:
+    try:
+        import nidaqmx.system
+
+        nidaqmx.system.System.local()
+        return True
+    except Exception:  # noqa: BLE001 - DaqNotFoundError or a broken install
+        return False
+
+
+@pytest.mark.skipif(_driver_installed(), reason="this machine has the NI-DAQmx driver")
+@pytest.mark.parametrize("extra", [[], ["--json"]])
+def test_without_driver_one_clear_line_nonzero_exit_no_traceback(extra):
+    env = dict(os.environ, COLUMNS="80")  # long lines must not be wrapped onto two
+    proc = subprocess.run(
+        [sys.executable, "-m", "pam_rt.cli", "hw-check", "--config", RIG, *extra],
+        capture_output=True, text=True, timeout=60, cwd=REPO_ROOT, env=env,
+    )
+    assert proc.returncode != 0
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "NI-DAQmx driver not found" in lines[0]
+    assert "python -m nidaqmx installdriver" in lines[0]
+    assert "Traceback" not in proc.stderr + proc.stdout
+    if extra:
+        assert "NI-DAQmx driver not found" in json.loads(proc.stdout)["error"]
+
+
+def test_full_check_over_the_autospecd_api(capsys):
+    ai = FakeAi((1.0 + 0.4 * 2.0, 2.0 + 1.68 * 0.5))  # 2 bar, 0.5 rad per sensors.yaml
+    with daqmx_interpreter(ai) as interp:
+        fake_devices(interp, RIG_DEVICES)
+        rc = main(["hw-check", "--config", RIG, "--cycles", "50", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert all(c["ok"] for c in report["checks"])
+    assert [d["name"] for d in report["devices"]] == ["cDAQ1", "cDAQ1Mod1", "cDAQ1Mod2"]
+    assert report["sensors"]["pressure"]["value"] == pytest.approx(2.0)
+    assert report["sensors"]["angle"]["value"] == pytest.approx(0.5)
+    assert report["sensors"]["angle"]["unit"] == "rad"
+    rt = report["round_trip"]
+    assert rt["cycles"] == 50
+    assert 0 < rt["p50_us"] <= rt["p99_us"] <= rt["p99_9_us"] <= rt["max_us"]
+    # The recommendation is the highest rate whose period keeps p99.9 within the margin.
+    rec = report["recommended_rate_hz"]
+    assert rec == recommend_rate(rt["p99_9_us"] * 1e-6, CANDIDATES, 0.5)
+    assert rc == 0 and report["ok"]
+    # Only the safe voltage was ever written; the timed cycles all went to the driver.
+    writes = {c.args[3] for c in interp.write_analog_scalar_f64.call_args_list}
+    assert writes == {4.7}
+    assert interp.read_analog_f64.call_count == 51
+    interp.reset_device.assert_not_called()
+
+
+def test_module_in_the_wrong_slot_fails_without_touching_the_outputs(capsys):
+    devices = dict(RIG_DEVICES, cDAQ1Mod2=("NI 9205", "cDAQ1", 3))
+    with daqmx_interpreter() as interp:
+        fake_devices(interp, devices)
+        rc = main(["hw-check", "--config", RIG, "--json"])
+    report = json.loads(capsys.readouterr().out)
+    failed = [c for c in report["checks"] if not c["ok"]]
+    assert [c["what"] for c in failed] == ["sensor input module cDAQ1Mod2 slot"]
+    assert rc == 1 and not report["ok"] and report["round_trip"] is None
+    interp.create_task.assert_not_called()
+
+
+def test_missing_module_and_wrong_type_are_named(capsys):
+    devices = {"cDAQ1": ("cDAQ-9174", None, None), "cDAQ1Mod2": ("NI 9205", "cDAQ1", 2)}
+    with daqmx_interpreter() as interp:
+        fake_devices(interp, devices)
+        rc = main(["hw-check", "--config", RIG])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "cDAQ-9174 (expected cDAQ-9178)" in out
+    assert "valve output module cDAQ1Mod1" in out and "not found" in out
+
+
+def test_rate_recommendation_leaves_the_margin():
+    rates = (1000.0, 500.0, 250.0, 100.0)
+    assert recommend_rate(0.9e-3, rates, 0.5) == 500.0  # 0.9 ms <= 50 % of 2 ms
+    assert recommend_rate(1.1e-3, rates, 0.5) == 250.0
+    assert recommend_rate(2.0e-3, rates, 0.5) == 250.0  # exactly 50 % of 4 ms
+    assert recommend_rate(6.0e-3, rates, 0.5) is None
+    import numpy as np
+
+    st = round_trip_stats(np.array([1e-3] * 999 + [5e-3]))
+    assert st["p50_us"] == pytest.approx(1000.0) and st["max_us"] == pytest.approx(5000.0)
+    assert 1000.0 < st["p99_9_us"] < 5000.0
