@@ -623,20 +623,24 @@ class Manager:
         return {"message": "shutting down"}
 
     def _h_sim_fault(self, args: dict[str, Any]) -> dict[str, Any]:
-        self._no_args(args, ("name", "value"))
+        self._no_args(args, ("name", "params"))
         if self.backend != "sim":
             raise DaemonError("NOT_ALLOWED", "sim-fault needs the twin (hal.backend: sim)")
         name = args.get("name")
-        value = args.get("value")
-        if not isinstance(name, str) or (value is not None and (
-                isinstance(value, bool) or not isinstance(value, int | float))):
-            raise DaemonError("BAD_REQUEST", "'name' must be a string and 'value' a number")
+        params = args.get("params") or {}
+        if not isinstance(name, str) or not isinstance(params, dict) or any(
+                isinstance(v, bool) or not isinstance(v, int | float) for v in params.values()):
+            raise DaemonError("BAD_REQUEST", "'name' must be a string and 'params' an object "
+                                             "of numbers")
         if not self.twin_separate or self._twin_hal is None:
             raise DaemonError("NOT_ALLOWED", "sim-fault needs the twin in its own process "
                                              "(hal.sim.clock: realtime)")
         try:
-            self._twin_hal.inject_fault(name, value)
-        except (ValueError, KeyError) as exc:
+            if name == "clear":
+                self._twin_hal.clear_faults()
+            else:
+                self._twin_hal.inject(name, **params)
+        except (ValueError, KeyError, TypeError) as exc:
             raise DaemonError("BAD_REQUEST", str(exc)) from None
         self.log(5, f"sim fault {name!r} injected")
         return {"message": f"fault {name!r} injected", "name": name}

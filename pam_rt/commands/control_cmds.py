@@ -62,10 +62,16 @@ def _hold(args: argparse.Namespace) -> int:
 
 
 def _sim_fault(args: argparse.Namespace) -> int:
-    kw: dict[str, Any] = {"name": args.name}
-    if args.value is not None:
-        kw["value"] = args.value
-    res = call(args, "sim-fault", **kw)
+    params: dict[str, Any] = {}
+    for item in args.params:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise CommandError(f"fault parameter {item!r} is not KEY=VALUE")
+        try:
+            params[key] = float(val)
+        except ValueError:
+            raise CommandError(f"fault parameter {key}: {val!r} is not a number") from None
+    res = call(args, "sim-fault", name=args.name, params=params)
     emit(args, res, lambda: console.print(f"sim fault {args.name!r} injected"))
     return 0
 
@@ -167,8 +173,10 @@ def register(sub) -> None:
     p = sub.add_parser("sim-fault", help="(twin only, for tests and demos) inject a fault")
     add_socket_flag(p)
     add_json_flag(p)
-    p.add_argument("name", help="fault to inject into the twin (see the twin's fault list)")
-    p.add_argument("--value", type=float, default=None, help="fault parameter, if any")
+    p.add_argument("name", help="fault to inject into the twin (pam_rt.hal.sim FAULT_NAMES), "
+                   "or 'clear' to switch all off")
+    p.add_argument("params", nargs="*", metavar="KEY=VALUE",
+                   help="fault parameters, e.g. volts=10 or bar=0 or count=3")
     p.set_defaults(func=_sim_fault)
 
 

@@ -1,0 +1,251 @@
+"""``pam-rt demo [--json] [--out DIR]``: the whole product in one command.
+
+Starts ``pam-rt daemon`` on the twin in real time (config/sim.yaml: the twin in its own
+process) in a temporary runtime directory (socket + state directory), waits for its
+sd_notify READY=1 (the demo plays systemd), runs config/trajectories/paper.yaml with the
+live dashboard (a progress line when stdout is not a terminal), prints the paper's
+metrics for the recorded run, writes the plot PNG and shuts the daemon down cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from pam_rt.commands._common import (
+    CONFIG_DIR,
+    DEFAULT_SIM_CONFIG,
+    CommandError,
+    add_json_flag,
+    console,
+    emit,
+)
+from pam_rt.ipc import Client, DaemonError
+from pam_rt.runtime import recorder
+
+DEFAULT_TRAJECTORY = CONFIG_DIR / "trajectories" / "paper.yaml"
+#: How long the daemon may take to report READY=1, s.
+READY_TIMEOUT_S = 60.0
+#: Dashboard / progress refresh, s.
+REFRESH_S = 0.25
+#: Progress line interval when stdout is not a terminal, s.
+PLAIN_PROGRESS_S = 5.0
+#: The paper's figures for its experiment (Section 4), for comparison.
+PAPER = {
+    "steady_state_rel_error": "< 2 % (except state 4)",
+    "max_abs_error_climb": "0.46 rad (0.1 -> 1.27 rad)",
+    "max_abs_error_descent": "0.25 rad (0.75 -> 0.23 rad)",
+    "max_velocity_error_accel": "1.458 rad/s",
+    "max_velocity_error_decel": "1.261 rad/s",
+    "max_overshoot": "none",
+}
+
+
+class _NotifyListener:
+    """A datagram socket standing in for systemd's $NOTIFY_SOCKET."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.setblocking(False)
+        self.messages: list[str] = []
+
+    def poll(self) -> list[str]:
+        new = []
+        while True:
+            try:
+                new.append(self.sock.recv(4096).decode("utf-8", "replace"))
+            except BlockingIOError:
+                break
+        self.messages += new
+        return new
+
+    def ready(self) -> bool:
+        self.poll()
+        return any("READY=1" in m.split("\n") for m in self.messages)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _start_daemon(config: Path, run_dir: Path, notify: _NotifyListener, log) -> subprocess.Popen:
+    env = dict(os.environ, NOTIFY_SOCKET=str(notify.path))
+    env.pop("WATCHDOG_USEC", None)
+    env.pop("JOURNAL_STREAM", None)
+    cmd = [sys.executable, "-m", "pam_rt.cli", "daemon", "--config", str(config),
+           "--socket", str(run_dir / "pam-rt.sock"), "--state-dir", str(run_dir / "state")]
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=log, start_new_session=True)
+
+
+def _wait_ready(proc: subprocess.Popen, notify: _NotifyListener, log_path: Path) -> None:
+    t0 = time.monotonic()
+    while not notify.ready():
+        if proc.poll() is not None:
+            raise CommandError(f"the daemon exited with code {proc.returncode} before READY:\n"
+                               + _tail(log_path))
+        if time.monotonic() - t0 > READY_TIMEOUT_S:
+            raise CommandError(f"the daemon did not report READY within {READY_TIMEOUT_S:g} s:\n"
+                               + _tail(log_path))
+        time.sleep(0.05)
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def _metrics(header: dict[str, Any], data) -> dict[str, Any]:
+    """The paper's tracking metrics for a recorded run (pam_rt.control.metrics)."""
+    from pam_rt.control.metrics import tracking_metrics
+    from pam_rt.control.trajectory import Segment, Trajectory
+
+    segs = [Segment(**s) for s in header["trajectory"]["segments"]]
+    traj = Trajectory(segs, name=header["trajectory"]["name"])
+    tracking = data[data["state"] == 2]
+    t = tracking["t"] - tracking["t"][0]
+    return tracking_metrics(t, tracking["r"], tracking["rd"], tracking["theta"],
+                            tracking["omega"], traj)
+
+
+def _render_metrics(m: dict[str, Any]) -> Table:
+    t = Table(title="tracking metrics (paper Section 4)", title_justify="left")
+    t.add_column("metric")
+    t.add_column("this run", justify="right")
+    t.add_column("paper", justify="right")
+    for k, v in m.items():
+        if isinstance(v, int | float):
+            t.add_row(k, f"{v:.4g}", PAPER.get(k, ""))
+    return t
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from pam_rt.commands.control_cmds import wait_for_run
+    from pam_rt.commands.runs import plot_recorded_run
+    from pam_rt.commands.status import render_status
+
+    config = Path(args.config)
+    traj_path = Path(args.trajectory)
+    text = traj_path.read_text(encoding="utf-8")
+    run_dir = Path(tempfile.mkdtemp(prefix="pam-rt-demo-"))
+    out_dir = Path(args.out) if args.out else Path.cwd()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = run_dir / "daemon.log"
+    notify = _NotifyListener(run_dir / "notify.sock")
+    tty = console.is_terminal and not args.json
+    proc = None
+    result: dict[str, Any] = {}
+    try:
+        with open(log_path, "wb") as log:
+            if not args.json:
+                console.print(f"starting the daemon on the twin (runtime dir {run_dir}) ...")
+            proc = _start_daemon(config, run_dir, notify, log)
+            _wait_ready(proc, notify, log_path)
+            with Client(run_dir / "pam-rt.sock", timeout_s=30.0) as c:
+                try:
+                    started = c.request("start", trajectory=text, source=str(traj_path.resolve()))
+                except DaemonError as exc:
+                    raise CommandError(f"{exc.code}: {exc.message}") from None
+                if not args.json:
+                    console.print(f"running [bold]{started['name']}[/] "
+                                  f"({started['duration_s']:.1f} s) as run {started['run_id']}")
+                if tty:
+                    from rich.live import Live
+
+                    with Live(console=console, refresh_per_second=8, transient=True) as live:
+                        final = wait_for_run(c, started, progress=False,
+                                             on_status=lambda st: live.update(render_status(st)))
+                else:
+                    final = _wait_plain(c, started, quiet=args.json)
+                status = c.request("status")
+                state_dir = Path(status["state_dir"])
+            header, data = recorder.load_run(state_dir, started["run_id"])
+            if len(data) == 0:
+                raise CommandError("the run recorded no ticks")
+            metrics = _metrics(header, data)
+            png = plot_recorded_run(state_dir, started["run_id"], out_dir / "demo.png")
+            csv = recorder.export_run(state_dir, started["run_id"], "csv", out_dir / "demo.csv")
+            result = {
+                "run_id": started["run_id"], "end": final, "metrics": metrics,
+                "plot": str(png), "csv": str(csv), "n_ticks": int(len(data)),
+                "timing": status["timing"], "overruns": status["overruns"],
+                "ring_overflows": status["ring_overflows"], "rt_degraded": status["rt_degraded"],
+                "rt_reasons": status["rt_reasons"],
+            }
+            with Client(run_dir / "pam-rt.sock") as c:
+                c.request("shutdown")
+            rc = proc.wait(30)
+            result["daemon_exit_code"] = rc
+            result["notify"] = [m for m in notify.messages if "READY" in m or "STOPPING" in m]
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        notify.close()
+
+    def render() -> None:
+        end = result["end"]
+        fault = f" ({end['fault']})" if end.get("fault") else ""
+        console.print(f"run {result['run_id']}: {result['n_ticks']} ticks, ended in "
+                      f"{end.get('end_state')}{fault}")
+        console.print(_render_metrics(result["metrics"]))
+        tm = result["timing"]
+        console.print(f"loop: exec p99 {tm['exec']['p99']:.1f} us, lateness p99 "
+                      f"{tm['lateness']['p99']:.1f} us, overruns {result['overruns']}, "
+                      f"ring overflows {result['ring_overflows']}"
+                      + (f"  [yellow]RT degraded: {result['rt_reasons']}[/]"
+                         if result["rt_degraded"] else ""))
+        console.print(f"plot: {result['plot']}\ndata: {result['csv']}")
+        console.print(f"daemon stopped (exit {result['daemon_exit_code']})")
+
+    emit(args, result, render)
+    shutil.rmtree(run_dir, ignore_errors=True)
+    if result.get("daemon_exit_code") != 0:
+        return 1
+    return 3 if result["end"].get("end_state") == "FAULT" else 0
+
+
+def _wait_plain(c: Client, started: dict[str, Any], quiet: bool) -> dict[str, Any]:
+    last_print = [0.0]
+
+    def on_status(st: dict[str, Any]) -> None:
+        now = time.monotonic()
+        if quiet or now - last_print[0] < PLAIN_PROGRESS_S:
+            return
+        last_print[0] = now
+        el = st.get("traj_elapsed") or 0.0
+        print(f"  {st['state']:9s} {el:6.1f}/{started['duration_s']:.1f} s  theta "
+              f"{(st.get('angle_rad') or 0):.3f} rad  r {(st.get('reference_rad') or 0):.3f} rad  "
+              f"p {(st.get('pressure_bar') or 0):.2f} bar  overruns {st.get('overruns')}",
+              flush=True)
+
+    from pam_rt.commands.control_cmds import wait_for_run
+
+    return wait_for_run(c, started, progress=False, on_status=on_status)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run the paper's trajectory on the twin through the daemon "
+                       "(dashboard, metrics, plot)")
+    p.add_argument("--out", metavar="DIR", help="where demo.png and demo.csv go (default: .)")
+    p.add_argument("--config", default=str(DEFAULT_SIM_CONFIG), help=argparse.SUPPRESS)
+    p.add_argument("--trajectory", default=str(DEFAULT_TRAJECTORY), metavar="YAML",
+                   help="trajectory to run (default: config/trajectories/paper.yaml)")
+    add_json_flag(p)
+    p.set_defaults(func=_demo)
