@@ -36,14 +36,21 @@ PAPER_TABLE3: tuple[tuple[float, float, float], ...] = (
 
 @dataclass(frozen=True)
 class IdentSettings:
-    """Excitation of the small-signal identification.
+    """Operating points and excitation of the small-signal identification.
 
-    A multisine of ``n_tones`` log-spaced tones between ``f_lo_hz`` and ``f_hi_hz`` with
-    Schroeder phases and a total peak of about ``amplitude_bar`` around the operating
-    pressure, simulated for ``duration_s`` after ``settle_s`` at step ``dt_s``.
+    As in the paper, the pressure range from 0 bar to the pressure holding
+    ``theta_max_rad`` is split into ``n_models`` equal sub-ranges; each model is
+    identified around the middle of its sub-range with a multisine of peak
+    ``amplitude_frac`` x the sub-range width (0.5: it sweeps the whole sub-range):
+    ``n_tones`` log-spaced tones between ``f_lo_hz`` and ``f_hi_hz``, Schroeder phases,
+    simulated for ``duration_s`` after ``settle_s`` at step ``dt_s``. 80 deg is the top of
+    the controlled range (config safety.angle_max_rad = 1.45): above it the muscle is
+    close to slack and no linear model holds.
     """
 
-    amplitude_bar: float = 0.09
+    n_models: int = 10
+    theta_max_rad: float = 1.3962634015954636  # 80 deg
+    amplitude_frac: float = 0.5
     f_lo_hz: float = 0.5
     f_hi_hz: float = 8.0
     n_tones: int = 8
@@ -62,10 +69,12 @@ def static_map(params: PlantParams, thetas) -> list[dict[str, float]]:
     return [{"theta": float(t), "p_bar": steady_pressure_bar(params, float(t))} for t in thetas]
 
 
-def operating_points(params: PlantParams, n: int = 10, theta_max: float = math.pi / 2):
+def operating_points(
+    params: PlantParams, n: int = 10, theta_max: float = IdentSettings.theta_max_rad
+) -> list[float]:
     """Angles [rad] at the middle of ``n`` equal pressure sub-ranges (the paper's split).
 
-    The pressure range runs from 0 bar to the pressure holding ``theta_max``.
+    The pressure range runs from 0 bar to the pressure holding ``theta_max`` [rad].
     """
     p_max = steady_pressure_bar(params, theta_max)
     out = []
@@ -90,7 +99,7 @@ def identify_local_model(
 ) -> dict[str, float]:
     """Fit p = j theta'' + c theta' + k theta (+ offset) around ``theta`` [rad].
 
-    Returns {theta, p_bar, j, c, k, omega_n, fit_rms_bar}.
+    Returns {theta, p_bar, j, c, k, omega_n, fit_rms_bar, amplitude_bar}.
     """
     s = settings
     p_eq = steady_pressure_bar_plant(params, theta, perturb)
@@ -105,7 +114,8 @@ def identify_local_model(
     # Fade in over the settle time so the start transient stays small.
     ramp = np.clip(tt / max(s.settle_s, 1e-9), 0.0, 1.0)
     sig = sig * ramp
-    sig *= s.amplitude_bar / np.max(np.abs(sig[n_settle:]))
+    amp = s.amplitude_frac * steady_pressure_bar(params, s.theta_max_rad) / s.n_models
+    sig *= amp / np.max(np.abs(sig[n_settle:]))
     p_in = p_eq + sig
     th = np.empty(n)
     om = np.empty(n)
@@ -129,6 +139,7 @@ def identify_local_model(
         "k": kk,
         "omega_n": math.sqrt(kk / jj) if kk > 0 and jj > 0 else float("nan"),
         "fit_rms_bar": float(np.sqrt(np.mean(resid**2))),
+        "amplitude_bar": float(amp),
     }
 
 
@@ -139,7 +150,7 @@ def local_models(
 ) -> list[dict[str, float]]:
     """Local models at each angle [rad] (default: the ten paper-style operating points)."""
     if thetas is None:
-        thetas = operating_points(params)
+        thetas = operating_points(params, settings.n_models, settings.theta_max_rad)
     return [identify_local_model(params, float(t), settings) for t in thetas]
 
 

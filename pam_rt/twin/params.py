@@ -30,9 +30,14 @@ class ForceMap:
 
 @dataclass(frozen=True)
 class Hysteresis:
+    """Dahl element dF_h/dt = sigma (L' - |L'| F_h / h) with h = h0 + h_per_bar * p and
+    sigma = sigma_h * max(0, 1 - sigma_slope_per_pct * kappa) (kappa in %)."""
+
     sigma_h_N_per_m: float = spec(ge=0.0)
     h0_N: float = spec(gt=0.0)
     h_per_bar_N: float = spec(ge=0.0)
+    #: Fractional loss of the element's stiffness per % of contraction (0 = constant).
+    sigma_slope_per_pct: float = spec(default=0.0, ge=0.0, le=0.2)
 
 
 @dataclass(frozen=True)

@@ -88,6 +88,7 @@ def _rhs_factory(params: PlantParams, perturb: Perturb):
     vdead = mus.dead_volume_m3
     hy = mus.hysteresis
     sig_h, h0, hpb = hy.sigma_h_N_per_m, hy.h0_N, hy.h_per_bar_N
+    sig_slope = hy.sigma_slope_per_pct
     ca, cb2, ce = sc.crank_m, sc.rod_m * sc.rod_m, sc.offset_m
     psi0 = math.radians(sc.psi0_deg)
     x0 = mech_mod.slider_x_m(psi0, sc)
@@ -151,7 +152,8 @@ def _rhs_factory(params: PlantParams, perturb: Perturb):
         # muscle lengthening rate and Dahl element
         ldot = -r * om
         hh = h0 + hpb * (pg if pg > 0.0 else 0.0)
-        dfh = sig_h * (ldot - (ldot if ldot > 0.0 else -ldot) * fh / hh)
+        sg = 1.0 - sig_slope * kp
+        dfh = sig_h * (sg if sg > 0.0 else 0.0) * (ldot - (ldot if ldot > 0.0 else -ldot) * fh / hh)
         # chamber
         vol = (((((((v7 * s + v6) * s + v5) * s + v4) * s + v3) * s + v2) * s + v1) * s
                + v0 + vdead)
