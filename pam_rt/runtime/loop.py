@@ -156,6 +156,8 @@ class PhaseStats:
         if rank < 1:
             rank = 1
         i = int(self._cum.searchsorted(rank))
+        if i >= self._nbins - 1:
+            return self.max  # the overflow bin: only the exact max is known
         edge = (i + 1) * self._bin
         return edge if edge < self.max else self.max
 

@@ -456,7 +456,8 @@ class Mailbox(_Base):
         self._payload_addr = self.payload.ctypes.data
         self.payload_len = 0
         self.seq = int(self._hdr[_M_SEQ])
-        self._last_seen = self.seq
+        # A command posted but not yet acknowledged is still pending for a new loop.
+        self._last_seen = int(self._hdr[_M_ACKSEQ])
         self._post_lock = threading.Lock()
         self._memmove = ctypes.memmove
 

@@ -1,0 +1,221 @@
+"""Shared memory: telemetry ring, mailbox and status block, across processes."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+
+import numpy as np
+import pytest
+
+from pam_rt.runtime.shm import (
+    ST,
+    TELEMETRY_DTYPE,
+    TLM,
+    AckCode,
+    Cmd,
+    Mailbox,
+    ShmSet,
+    StatusBlock,
+    TelemetryRing,
+    segment_names,
+)
+
+CTX = mp.get_context("fork")
+
+
+@pytest.fixture
+def prefix(request):
+    return f"pamt{os.getpid()}_{request.node.name[-20:]}"
+
+
+def _writer(name, n, pace_every, pace_s):
+    ring = TelemetryRing.attach(name, timeout_s=5.0)
+    f, i = ring.f8, ring.i8
+    for k in range(n):
+        i[TLM["tick"]] = k
+        f[TLM["theta"]] = k * 0.5
+        f[TLM["x"] + 7] = -k
+        ring.commit()
+        if pace_every and k % pace_every == 0:
+            time.sleep(pace_s)
+    ring.close()
+
+
+def test_ring_across_processes_delivers_every_record_in_order(prefix):
+    n = 20000
+    ring = TelemetryRing.create(prefix + "_tlm", 4096)
+    p = CTX.Process(target=_writer, args=(ring.name, n, 200, 0.001))
+    p.start()
+    got = []
+    buf = np.empty(1024, TELEMETRY_DTYPE)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        k = ring.read_into(buf)
+        if k:
+            got.append(buf[:k].copy())
+        elif not p.is_alive() and ring.pending == 0:
+            break
+        else:
+            time.sleep(0.0005)
+    p.join(5)
+    ring.close()
+    rec = np.concatenate(got)
+    assert ring_overflows_ok(rec, n)
+
+
+def ring_overflows_ok(rec, n):
+    assert len(rec) == n
+    assert np.array_equal(rec["tick"], np.arange(n))
+    assert np.array_equal(rec["theta"], np.arange(n) * 0.5)
+    assert np.array_equal(rec["x"][:, 7], -np.arange(n, dtype=float))
+    return True
+
+
+def test_ring_overflow_is_counted_never_silent(prefix):
+    cap = 64
+    ring = TelemetryRing.create(prefix + "_tlm", cap)
+    p = CTX.Process(target=_writer, args=(ring.name, 1000, 0, 0.0))
+    p.start()
+    p.join(10)
+    reader = TelemetryRing.attach(ring.name)
+    rec = reader.drain()
+    # the newest cap-1 records survive, every lost one is counted
+    assert len(rec) == cap - 1
+    assert np.array_equal(rec["tick"], np.arange(1000 - cap + 1, 1000))
+    assert reader.overflows == 1000 - (cap - 1)
+    assert ring.overflows == reader.overflows  # visible to the writer (for the status)
+    assert len(reader.drain()) == 0
+    reader.close()
+    ring.close()
+
+
+def test_ring_lossy_concurrent_reader_accounts_for_every_record(prefix):
+    n = 30000
+    ring = TelemetryRing.create(prefix + "_tlm", 32)
+    p = CTX.Process(target=_writer, args=(ring.name, n, 0, 0.0))
+    p.start()
+    ticks = []
+    buf = np.empty(8, TELEMETRY_DTYPE)
+    while p.is_alive() or ring.pending:
+        k = ring.read_into(buf)
+        ticks.extend(buf["tick"][:k].tolist())
+        # consistency of each record: fields written together
+        assert np.array_equal(buf["theta"][:k], buf["tick"][:k] * 0.5)
+    p.join(5)
+    ticks = np.array(ticks)
+    assert np.all(np.diff(ticks) > 0)
+    assert len(ticks) + ring.overflows == n
+    ring.close()
+
+
+def _ack_loop(name, n):
+    mbx = Mailbox.attach(name, timeout_s=5.0)
+    seen = 0
+    while seen < n:
+        cmd = mbx.poll()
+        if cmd is None:
+            time.sleep(0.0002)
+            continue
+        payload = mbx.payload[: mbx.payload_len]
+        ok = payload.size == 0 or np.all(payload == payload[0])
+        mbx.ack(mbx.seq, AckCode.OK if ok else AckCode.BAD_PAYLOAD, f"{cmd.name} {payload.sum():g}")
+        seen += 1
+    mbx.close()
+
+
+def test_mailbox_post_poll_ack_across_processes(prefix):
+    mbx = Mailbox.create(prefix + "_mbx", payload_capacity=4096)
+    n = 50
+    p = CTX.Process(target=_ack_loop, args=(mbx.name, n))
+    p.start()
+    for k in range(n):
+        payload = np.full(1 + (k * 37) % 4000, float(k))
+        seq = mbx.post(Cmd.START if k % 2 else Cmd.HOLD, payload)
+        code, msg = mbx.wait_ack(seq, timeout_s=5.0)
+        assert code == AckCode.OK, msg
+        assert msg == f"{'START' if k % 2 else 'HOLD'} {payload.sum():g}"
+    p.join(5)
+    assert p.exitcode == 0
+    mbx.close()
+
+
+def test_mailbox_poll_is_non_blocking_and_once(prefix):
+    mbx = Mailbox.create(prefix + "_mbx", payload_capacity=16)
+    loop = Mailbox.attach(mbx.name)
+    assert loop.poll() is None
+    seq = mbx.post(Cmd.HOLD, [math.nan])
+    assert loop.poll() == Cmd.HOLD and loop.seq == seq
+    assert math.isnan(loop.payload[0]) and loop.payload_len == 1
+    assert loop.poll() is None  # consumed
+    code, _ = mbx.wait_ack(seq, timeout_s=0.01)
+    assert code == AckCode.TIMEOUT
+    s1 = mbx.post(Cmd.STOP)
+    s2 = mbx.post(Cmd.ABORT)  # replaces the unread STOP
+    assert loop.poll() == Cmd.ABORT
+    loop.ack(loop.seq, AckCode.OK, "aborted")
+    assert mbx.wait_ack(s1, 0.1)[0] == AckCode.SUPERSEDED
+    assert mbx.wait_ack(s2, 0.1) == (AckCode.OK, "aborted")
+    with pytest.raises(ValueError, match="exceeds the mailbox capacity"):
+        mbx.post(Cmd.START, np.zeros(17))
+    loop.close()
+    mbx.close()
+
+
+def _status_writer(name, n):
+    sb = StatusBlock.attach(name, timeout_s=5.0)
+    f, i = sb.f8, sb.i8
+    fields = [k for k in ST if k != "tick"]
+    for k in range(1, n + 1):
+        i[ST["tick"]] = k
+        for name_ in fields:
+            if sb._stage.dtype[name_].kind == "i":
+                i[ST[name_]] = k
+            else:
+                f[ST[name_]] = float(k)
+        sb.set_text("fault_reason", f"reason {k}")
+        sb.publish()
+    sb.close()
+
+
+def test_status_seqlock_readers_never_see_a_torn_record(prefix):
+    sb = StatusBlock.create(prefix + "_st")
+    n = 20000
+    p = CTX.Process(target=_status_writer, args=(sb.name, n))
+    p.start()
+    reads = 0
+    last = 0
+    while p.is_alive() or reads == 0:
+        snap = sb.read()
+        if not snap or snap["tick"] == 0:
+            continue
+        k = snap["tick"]
+        for name_ in ST:
+            assert snap[name_] == k, (name_, snap[name_], k)
+        assert snap["fault_reason"] == f"reason {k}"
+        assert k >= last
+        last = k
+        reads += 1
+    p.join(5)
+    assert sb.read()["tick"] == n
+    assert reads > 10
+    sb.close()
+
+
+def test_shmset_create_attach_and_unlink(prefix):
+    names = segment_names(prefix)
+    s = ShmSet.create(prefix, 128)
+    a = ShmSet.attach(prefix)
+    assert a.ring.capacity == 128
+    a.close()
+    for nm in names.values():
+        assert os.path.exists("/dev/shm/" + nm)  # attaching side does not unlink
+    s.close()
+    for nm in names.values():
+        assert not os.path.exists("/dev/shm/" + nm)
+    with pytest.raises(FileNotFoundError):
+        ShmSet.attach(prefix)
+    with pytest.raises(ValueError):
+        segment_names("a/b")
