@@ -13,7 +13,8 @@ The law, one tick:
 
    with s = contraction(theta), s' = moment_arm(theta) * omega (the velocity estimate),
    V including the dead volume: the twin's own physics functions, fed with the
-   calibration/ parameters (the model, which a perturbed twin does not follow exactly);
+   calibration/ parameters (the model, which a perturbed twin does not follow exactly),
+   tabulated over theta at construction (V(theta), dV/dtheta) for speed;
 3. the spool position delivering it. The net flow through the 5/3 valve at spool
    position xi is
 
@@ -40,11 +41,21 @@ from pam_rt.twin.muscle import dvolume_ds_m2, volume_m3
 from pam_rt.twin.params import PlantParams
 from pam_rt.twin.valve import mass_flow_kg_s, orifice_areas_m2
 
-__all__ = ["PressureController", "PA_PER_BAR", "XI_TABLE_POINTS"]
+__all__ = [
+    "PressureController",
+    "PA_PER_BAR",
+    "XI_TABLE_POINTS",
+    "THETA_TABLE_POINTS",
+    "THETA_TABLE_RANGE_RAD",
+]
 
 PA_PER_BAR = 1e5
 #: Points of the spool-position table used to invert the flow map (odd: xi = 0 is one).
 XI_TABLE_POINTS = 801
+#: Joint-angle table of the chamber volume and its angle derivative: range [rad] and
+#: points (0.5 mrad spacing: interpolation error far below the model's own).
+THETA_TABLE_RANGE_RAD = (-0.1, 1.7)
+THETA_TABLE_POINTS = 3601
 
 
 class PressureController:
@@ -73,6 +84,17 @@ class PressureController:
         self._span = cmd.half_span_V if cmd.fill_side == "above" else -cmd.half_span_V
         self._vmin = cmd.min_V
         self._vmax = cmd.max_V
+        # V(theta) and dV/dtheta = dV/ds * ds/dtheta tabulated with the twin's own
+        # functions: one linear interpolation per tick instead of five calls with trig.
+        nt = THETA_TABLE_POINTS
+        self._th0 = THETA_TABLE_RANGE_RAD[0]
+        h = (THETA_TABLE_RANGE_RAD[1] - THETA_TABLE_RANGE_RAD[0]) / (nt - 1)
+        self._inv_h = 1.0 / h
+        self._nt = nt
+        self._xmax = float(nt - 1)
+        chamber = [self.chamber_exact(self._th0 + i * h) for i in range(nt)]
+        self._vol = [c[0] for c in chamber]
+        self._dvdth = [c[1] for c in chamber]
         n = XI_TABLE_POINTS
         self._xi = [-1.0 + 2.0 * i / (n - 1) for i in range(n)]
         areas = [orifice_areas_m2(x, v.flow) for x in self._xi]
@@ -95,14 +117,28 @@ class PressureController:
         self, rate_bar_s: float, p_bar: float, theta: float, omega: float
     ) -> float:
         """Net mass flow into the chamber [kg/s] that gives dp/dt = rate (eq. 3 solved)."""
+        x = (theta - self._th0) * self._inv_h
+        if x < 0.0:
+            x = 0.0
+        elif x > self._xmax:
+            x = self._xmax
+        i = int(x)
+        if i >= self._nt - 1:
+            i = self._nt - 2
+        w = x - i
+        vt = self._vol
+        gt = self._dvdth
+        vol = vt[i] + w * (vt[i + 1] - vt[i])
+        dvdth = gt[i] + w * (gt[i + 1] - gt[i])
+        p_abs = p_bar * PA_PER_BAR + self._patm
+        return (vol * rate_bar_s * PA_PER_BAR / self._kappa + p_abs * dvdth * omega) / self._rt
+
+    def chamber_exact(self, theta: float) -> tuple[float, float]:
+        """(V [m^3], dV/dtheta [m^3/rad]) from the twin's functions (no table)."""
         mech = self.plant.mechanism
         mus = self.plant.muscle
         s = contraction_m(theta, mech)
-        sdot = moment_arm_m(theta, mech) * omega
-        p_abs = p_bar * PA_PER_BAR + self._patm
-        vol = volume_m3(s, mus)
-        dvdt = dvolume_ds_m2(s, mus) * sdot
-        return (vol * rate_bar_s * PA_PER_BAR / self._kappa + p_abs * dvdt) / self._rt
+        return volume_m3(s, mus), dvolume_ds_m2(s, mus) * moment_arm_m(theta, mech)
 
     def flux_coefficients(self, p_bar: float) -> tuple[float, float]:
         """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p."""

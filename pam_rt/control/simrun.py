@@ -1,0 +1,211 @@
+"""The paper's Section 4 experiment on the twin, in lockstep (what ``pam-rt sim-run`` runs).
+
+One tick, as in the real loop: SimHal.read (the virtual clock advances the plant one
+period with the last written voltage, then samples the transducers) -> calibration
+(volts -> bar, rad) -> trajectory sample -> Cascade.step -> SimHal.write. The twin may
+be perturbed (``Perturb``); the controller always uses the calibration/ model.
+
+Recorded per tick (preallocated arrays): reference r, r'; the joint's true angle and
+velocity (the twin's state: the metrics measure where the arm *is*, not the sensor
+noise); the measured angle and pressure; the estimated velocity; the pressure demand;
+the valve voltage.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pam_rt.calibration import SensorCalibration
+from pam_rt.control.cascade import Cascade
+from pam_rt.control.controller_file import ControllerFile
+from pam_rt.control.metrics import tracking_metrics
+from pam_rt.control.model_set import ModelSet
+from pam_rt.control.settings import ControlSettings
+from pam_rt.control.trajectory import Trajectory, TrajectorySpec
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI
+from pam_rt.hal.sim import SimHal, SimSettings
+from pam_rt.twin.params import PlantParams
+from pam_rt.twin.plant import Perturb
+
+__all__ = ["SimRunResult", "run_sim", "parse_perturb"]
+
+#: Progress callback period, ticks.
+PROGRESS_EVERY = 2000
+
+
+@dataclass
+class SimRunResult:
+    """Signals of one run (arrays of equal length) and its timing."""
+
+    traj: Trajectory
+    t: np.ndarray
+    r: np.ndarray
+    rd: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+    theta_meas: np.ndarray
+    omega_est: np.ndarray
+    p: np.ndarray
+    p_meas: np.ndarray
+    p_demand: np.ndarray
+    u: np.ndarray
+    saturated: np.ndarray
+    rate_hz: float
+    wall_s: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1]) if self.t.size else 0.0
+
+    @property
+    def speed_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.duration_s / self.wall_s if self.wall_s > 0.0 else math.inf
+
+    def metrics(self) -> dict:
+        return tracking_metrics(self.traj, self.t, self.r, self.rd, self.theta, self.omega)
+
+
+def parse_perturb(text: str | None) -> Perturb:
+    """``force=1.2,friction=0.8,valve=1.2`` -> Perturb (ValueError naming the bad item)."""
+    if not text:
+        return Perturb()
+    names = {"force": "force_scale", "friction": "friction_scale", "valve": "valve_area_scale"}
+    kw: dict[str, float] = {}
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if not sep or key not in names:
+            raise ValueError(
+                f"--perturb item {item!r}: expected NAME=FACTOR with NAME one of "
+                f"{', '.join(names)}"
+            )
+        try:
+            x = float(val)
+        except ValueError:
+            raise ValueError(f"--perturb item {item!r}: {val!r} is not a number") from None
+        if not (math.isfinite(x) and 0.0 < x <= 10.0):
+            raise ValueError(f"--perturb item {item!r}: factor must be in (0, 10]")
+        kw[names[key]] = x
+    return Perturb(**kw)
+
+
+def run_sim(
+    trajectory: TrajectorySpec | Trajectory,
+    plant: PlantParams,
+    settings: ControlSettings,
+    rate_hz: float,
+    *,
+    seed: int = 0,
+    perturb: Perturb | None = None,
+    initial_angle_rad: float = 0.0,
+    controller: ControllerFile | None = None,
+    model_set: ModelSet | None = None,
+    tail_s: float = 0.0,
+    progress: Callable[[float, float], None] | None = None,
+) -> SimRunResult:
+    """Run the cascade on the twin for the trajectory (plus ``tail_s``) in lockstep.
+
+    ``trajectory``: a spec (built with a lead-in from the measured start angle) or a
+    ready :class:`Trajectory`. Construction errors (controller, model set, feedforward)
+    raise before the twin moves. ``progress(t_sim, t_total)`` is called every
+    :data:`PROGRESS_EVERY` ticks.
+    """
+    if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
+    period = 1.0 / rate_hz
+    cascade = Cascade(plant, settings, period, controller=controller, model_set=model_set)
+    cal = SensorCalibration.from_params(plant.sensors)
+    sim = SimSettings(
+        clock="virtual",
+        seed=seed,
+        initial_angle_rad=initial_angle_rad,
+        perturb=perturb if perturb is not None else Perturb(),
+    )
+    hal = SimHal(plant, sim, period)
+    tw = hal.twin
+    raw = np.zeros(N_AI)
+    with hal:
+        hal.read(raw)
+        th_m = cal.angle_rad(float(raw[AI_ANGLE]))
+        p_m = cal.pressure_bar(float(raw[AI_PRESSURE]))
+        if isinstance(trajectory, Trajectory):
+            traj = trajectory
+        else:
+            traj = Trajectory.build(trajectory, th_m)
+        total = traj.duration_s + tail_s
+        n = int(math.floor(total * rate_hz + 1e-9)) + 1
+        rec = np.empty((12, n))
+        (t_a, r_a, rd_a, th_a, om_a, thm_a, ome_a, p_a, pm_a, pd_a, u_a, sat_a) = rec
+        cascade.reset(th_m, p_m)
+        sample = traj.sample
+        step = cascade.step
+        write = hal.write
+        read = hal.read
+        pconv = cal.pressure_bar
+        aconv = cal.angle_rad
+        t0 = time.perf_counter()
+        for k in range(n):
+            t = k * period
+            r, rd, rdd = sample(t)
+            u = step(r, rd, rdd, th_m, p_m)
+            write(u)
+            t_a[k] = t
+            r_a[k] = r
+            rd_a[k] = rd
+            th_a[k] = tw.theta
+            om_a[k] = tw.omega
+            thm_a[k] = th_m
+            ome_a[k] = cascade.omega_est
+            p_a[k] = tw.p_bar
+            pm_a[k] = p_m
+            pd_a[k] = cascade.p_demand
+            u_a[k] = u
+            sat_a[k] = cascade.saturated
+            if progress is not None and k % PROGRESS_EVERY == 0:
+                progress(t, total)
+            read(raw)
+            th_m = aconv(float(raw[AI_ANGLE]))
+            p_m = pconv(float(raw[AI_PRESSURE]))
+        wall = time.perf_counter() - t0
+    info = {
+        "outer": settings.outer,
+        "feedforward": settings.feedforward,
+        "controller": settings.controller if settings.outer == "hinf" else None,
+        "rate_hz": rate_hz,
+        "seed": seed,
+        "perturb": {
+            "force": sim.perturb.force_scale,
+            "friction": sim.perturb.friction_scale,
+            "valve": sim.perturb.valve_area_scale,
+        },
+        "ticks": n,
+        "saturated_ticks": int(np.count_nonzero(sat_a)),
+    }
+    return SimRunResult(
+        traj=traj,
+        t=t_a,
+        r=r_a,
+        rd=rd_a,
+        theta=th_a,
+        omega=om_a,
+        theta_meas=thm_a,
+        omega_est=ome_a,
+        p=p_a,
+        p_meas=pm_a,
+        p_demand=pd_a,
+        u=u_a,
+        saturated=sat_a.astype(bool),
+        rate_hz=rate_hz,
+        wall_s=wall,
+        info=info,
+    )
