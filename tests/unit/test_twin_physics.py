@@ -1,0 +1,197 @@
+"""The coupled twin reproduces twin.md's checks (static map, Table 3 trend, pressure loop)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.hal.base import N_AI
+from pam_rt.twin.analysis import local_models, static_map, steady_pressure_bar
+from pam_rt.twin.params import load_plant
+from pam_rt.twin.plant import Perturb, Twin
+
+P = load_plant(REPO_ROOT / "calibration")
+DT = 1e-3
+
+
+def test_steady_pressure_map_matches_twin_md():
+    expected = {4.5: 0.0, 10: 0.26, 20: 0.64, 30: 0.91, 40: 1.12, 50: 1.29, 60: 1.44,
+                70: 1.58, 80: 1.72, 90: 1.86}
+    got = static_map(P, [math.radians(d) for d in expected])
+    for (deg, want), row in zip(expected.items(), got, strict=True):
+        assert row["p_bar"] == pytest.approx(want, abs=0.1), deg
+    ps = [r["p_bar"] for r in got]
+    assert all(a < b for a, b in zip(ps, ps[1:], strict=False))
+
+
+def test_twin_rests_at_its_static_pressure():
+    """Held at the static pressure (valve balanced by an imposed pressure) it stays put."""
+    th = math.radians(45)
+    tw = Twin(P, theta0=th)
+    assert tw.p_bar == pytest.approx(steady_pressure_bar(P, th))
+    for _ in range(500):
+        tw.step_with_pressure(steady_pressure_bar(P, th), DT)
+    assert tw.theta == pytest.approx(th, abs=2e-3)
+
+
+@pytest.fixture(scope="module")
+def models():
+    return local_models(P)
+
+
+def test_local_models_match_table3_ranges(models):
+    assert len(models) == 10
+    thetas = [m["theta"] for m in models]
+    assert all(a < b for a, b in zip(thetas, thetas[1:], strict=False))
+    for m in models:
+        assert 0.0019 <= m["j"] <= 0.0040, m
+        assert 0.025 <= m["c"] <= 0.065, m
+        # The identified linear model explains the response (residual << excitation).
+        assert m["fit_rms_bar"] < 0.1 * m["amplitude_bar"], m
+    ks = [m["k"] for m in models]
+    assert ks[0] >= 2.8
+    assert all(a > b for a, b in zip(ks, ks[1:], strict=False)), ks
+    assert 1.1 <= ks[-1] <= 1.6
+    wn = [m["omega_n"] for m in models]
+    assert wn[0] == pytest.approx(37, abs=3) and wn[-1] == pytest.approx(20, abs=3)
+
+
+def test_hysteresis_is_what_makes_k_right():
+    """Without the Dahl element k drops far below the paper's (twin.md: about 0.8)."""
+    hy = replace(P.muscle.hysteresis, sigma_h_N_per_m=0.0)
+    bare = replace(P, muscle=replace(P.muscle, hysteresis=hy))
+    m = local_models(bare, [math.radians(60)])[0]
+    assert m["k"] < 1.0
+
+
+def test_valve_closed_keeps_air_mass():
+    """Zero leakage, spool blocked at centre: no mass flow; p V^kappa stays constant."""
+    tight = replace(P, valve=replace(P.valve, flow=replace(P.valve.flow, underlap_frac=0.0)))
+    tw = Twin(tight, theta0=0.3, p0_bar=1.5)  # not at equilibrium: the pendulum swings
+    tw.block_spool(0.0)
+    kap = P.valve.gas.kappa
+    inv0 = tw.p_pa_abs * tw.chamber_volume_m3() ** kap
+    th0 = tw.theta
+    for _ in range(1000):
+        tw.step(5.0, DT)
+        inv = tw.p_pa_abs * tw.chamber_volume_m3() ** kap
+        assert inv == pytest.approx(inv0, rel=1e-6)
+    assert abs(tw.theta - th0) > 0.1  # it did move (the volume changed)
+    assert tw.mass_in_kg == 0.0
+
+
+def test_gas_energy_and_mass_bookkeeping():
+    """Integrated flows balance the chamber's energy: d(pV)/(k-1) = k/(k-1) RT mdot - p dV.
+
+    Equivalently the mass that entered equals (Delta(pV) + (k-1) int p dV) / (k R T); with
+    a rigid chamber that is Delta(pV)/(k R T) (the polytropic form of int mdot = Delta m).
+    """
+    g = P.valve.gas
+    rt, kap = g.R_J_per_kgK * g.T_K, g.kappa
+    tw = Twin(P, theta0=0.2)
+    pv0 = tw.p_pa_abs * tw.chamber_volume_m3()
+    for i in range(3000):  # fill, swing, vent
+        u = 8.0 if i < 800 else (5.0 if i < 1500 else 2.0)
+        tw.step(u, DT)
+    pv1 = tw.p_pa_abs * tw.chamber_volume_m3()
+    m_from_state = (pv1 - pv0 + (kap - 1.0) * tw.work_pdv_J) / (kap * rt)
+    assert abs(tw.mass_in_kg) > 1e-5
+    assert tw.mass_in_kg == pytest.approx(m_from_state, rel=2e-3, abs=1e-8)
+
+
+def test_fill_to_two_bar_in_about_15_ms():
+    tw = Twin(P, theta0=0.0, p0_bar=0.0)
+    n = 0
+    while tw.p_bar < 2.0 and n < 100:
+        tw.step(10.0, DT)
+        n += 1
+    assert 10 <= n <= 20
+
+
+def test_mid_position_drift_and_holding_voltage():
+    tw = Twin(P, theta0=0.8)
+    for _ in range(15000):
+        tw.step(5.0, DT)
+    assert tw.p_bar == pytest.approx(4.65, abs=0.1)  # twin.md: drifts to about 4.65 bar
+    # The safe voltage (4.7 V) vents.
+    for _ in range(5000):
+        tw.step(P.valve.safe_voltage_V, DT)
+    assert tw.p_bar < 0.1
+
+
+def test_open_loop_is_close_to_an_integrator():
+    """Around 1 bar, 0.1 V off the holding voltage moves p at tens of bar/s per volt."""
+    th = math.radians(30)
+    rates = []
+    for du in (0.5, 1.0):
+        tw = Twin(P, theta0=th)
+        p0 = tw.p_bar
+        for _ in range(20):
+            tw.step(4.925 + du, DT)
+        rates.append((tw.p_bar - p0) / (20 * DT) / du)
+    for r in rates:
+        assert 15.0 < r < 45.0  # twin.md: 24-34 bar/s per volt
+
+
+def _closed_loop_gain_db(kp: float, f_hz: float, amp_bar: float = 0.1) -> float:
+    from pam_rt.calibration import SensorCalibration
+    from pam_rt.hal.sim import SimHal, SimSettings
+
+    cal = SensorCalibration.from_params(P.sensors)
+    hal = SimHal(P, SimSettings(initial_angle_rad=0.6), DT)
+    raw = np.zeros(N_AI)
+    u_hold = 4.93
+    with hal:
+        hal.read(raw)
+        p0 = cal.pressure_bar(raw[0])
+        n_set = 300 + int(round(1.0 / f_hz / DT))
+        n = int(round(4.0 / f_hz / DT))
+        s = c = 0.0
+        for i in range(n_set + n):
+            t = i * DT
+            r = p0 + (amp_bar * math.sin(2 * math.pi * f_hz * (t - 0.3)) if i >= 300 else 0.0)
+            hal.write(u_hold + kp * (r - cal.pressure_bar(raw[0])))
+            hal.read(raw)
+            if i >= n_set:
+                y = cal.pressure_bar(raw[0]) - p0
+                ph = 2 * math.pi * f_hz * (t + DT - 0.3)
+                s += y * math.sin(ph)
+                c += y * math.cos(ph)
+    return 20 * math.log10(2 * math.hypot(s, c) / n / amp_bar)
+
+
+@pytest.mark.parametrize("kp", [1.0, 2.0])
+def test_proportional_pressure_loop_bandwidth(kp):
+    """The -3 dB point of p/p_ref lies between 1.5 and 5 Hz (the paper measured 3 Hz)."""
+    freqs = [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0]
+    gains = [_closed_loop_gain_db(kp, f) for f in freqs]
+    assert gains[0] > -1.0
+    below = [f for f, g in zip(freqs, gains, strict=True) if g < -3.0]
+    assert below, gains
+    bw = below[0]
+    assert 1.5 < bw <= 5.0, (bw, gains)
+    assert gains[freqs.index(1.5)] > -3.0
+
+
+def test_perturb_scales_act():
+    base = Twin(P, theta0=0.5)
+    weak = Twin(P, theta0=0.5, perturb=Perturb(force_scale=0.8))
+    # Same initial pressure imposed: the weaker muscle sags.
+    for _ in range(300):
+        base.step_with_pressure(1.2, DT)
+        weak.step_with_pressure(1.2, DT)
+    assert weak.theta < base.theta - 0.01
+    low = Twin(P, theta0=0.0, p0_bar=0.0, perturb=Perturb(supply_bar=2.0))
+    for _ in range(2000):
+        low.step(10.0, DT)
+    assert low.p_bar == pytest.approx(2.0, abs=0.05)
+    slow = Twin(P, theta0=0.0, p0_bar=0.0, perturb=Perturb(valve_area_scale=0.5))
+    fast = Twin(P, theta0=0.0, p0_bar=0.0)
+    for _ in range(10):
+        slow.step(10.0, DT)
+        fast.step(10.0, DT)
+    assert slow.p_bar == pytest.approx(0.5 * fast.p_bar, rel=0.15)
