@@ -1,0 +1,316 @@
+"""The twin in its own process, seen through the HAL: :class:`RemoteSimHal`.
+
+``pam_rt.runtime.simproc`` runs the twin in real time and owns one shared-memory segment,
+``<prefix>_twin``. That process plays the hardware: the NI 9269 keeps its last output
+when the program driving it dies, and so does the twin process (it keeps applying the
+last commanded valve voltage). Any number of :class:`RemoteSimHal` clients may attach:
+the control process drives the valve through one; the manager keeps another for its
+fallback safe write after the control process died.
+
+Segment layout (8-byte words, then two text areas), shared by both sides:
+
+======  ===================  =====================================================
+word    name                 meaning
+======  ===================  =====================================================
+0       magic                layout version
+1       pid                  twin process id
+2       ready                0 starting, 1 running, 2 stopped
+3       heartbeat            twin loop iterations (advances every ~0.25 ms)
+4       sensor_seq           seqlock over words 5-7 and 10-13
+5, 6    v_p, v_theta         transducer volts, as the NI 9205 would read them
+7       t_plant              plant time of that sample, s
+8       u_cmd                valve voltage last commanded by a client, V
+9       u_count              number of client writes
+10      u_applied            voltage the simulated valve really applies, V
+11-13   theta, omega, p_bar  plant state (rad, rad/s, bar gauge), for tests
+14, 15  read_err, write_err  injected HAL errors still to raise (-1 = until cleared)
+16-19   fault_req_seq, fault_ack_seq, fault_ack_code, fault_lock
+20      shutdown             a client asks the twin process to exit
+======  ===================  =====================================================
+
+Then a fault request (JSON ``{"op": "inject"|"clear", "name": ..., "kw": {...}}``) and
+the twin's acknowledgement text.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import mmap
+import os
+import time
+
+import numpy as np
+
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, Hal, HalError, HalFault
+
+try:
+    import _posixshmem
+except ImportError:  # pragma: no cover - non-POSIX
+    _posixshmem = None
+
+__all__ = ["RemoteSimHal", "twin_segment_name", "TwinLayout", "TWIN_STALE_CODE"]
+
+#: HalFault code when the twin process stops responding (as NI's "device lost").
+TWIN_STALE_CODE = -201003
+
+
+def twin_segment_name(prefix: str) -> str:
+    return f"{prefix}_twin"
+
+
+class TwinLayout:
+    """Word indices and sizes of the twin segment (see the module docstring)."""
+
+    MAGIC_VALUE = 0x50414D5457494E01
+    MAGIC, PID, READY, HEARTBEAT, SENSOR_SEQ = 0, 1, 2, 3, 4
+    V_P, V_THETA, T_PLANT = 5, 6, 7
+    U_CMD, U_COUNT, U_APPLIED = 8, 9, 10
+    THETA, OMEGA, P_BAR = 11, 12, 13
+    READ_ERR, WRITE_ERR = 14, 15
+    FAULT_REQ_SEQ, FAULT_ACK_SEQ, FAULT_ACK_CODE, FAULT_LOCK = 16, 17, 18, 19
+    SHUTDOWN = 20
+    WORDS = 32
+    REQ_OFF = WORDS * 8
+    REQ_BYTES = 2048
+    ACK_OFF = REQ_OFF + REQ_BYTES
+    ACK_BYTES = 512
+    SIZE = ACK_OFF + ACK_BYTES
+
+
+class _Mapping:
+    """An attached (not owned) POSIX shared-memory segment."""
+
+    def __init__(self, name: str):
+        if _posixshmem is None:  # pragma: no cover
+            raise OSError("POSIX shared memory not available")
+        fd = _posixshmem.shm_open("/" + name, os.O_RDWR, mode=0o600)
+        try:
+            self.mm = mmap.mmap(fd, os.fstat(fd).st_size)
+        finally:
+            os.close(fd)
+        self.buf = memoryview(self.mm)
+
+    def close(self) -> None:
+        try:
+            self.buf.release()
+            self.mm.close()
+        except (BufferError, ValueError):
+            pass
+
+
+class RemoteSimHal(Hal):
+    """HAL backend talking to the twin process ``pam_rt.runtime.simproc``.
+
+    ``prefix``: the daemon's shm prefix; ``safe_voltage`` [V] and ``v_min``/``v_max``
+    from calibration/valve.yaml. ``open()`` attaches (waiting up to ``attach_timeout_s``
+    for the twin to run) and, if ``safe_on_open``, writes the safe voltage. ``read``
+    never blocks; it raises :class:`HalFault` when the twin's loop has not advanced for
+    ``stale_s`` (the process died or hangs) or when a ``read_error`` is injected.
+    """
+
+    name = "sim-remote"
+
+    def __init__(
+        self,
+        prefix: str,
+        safe_voltage: float,
+        v_min: float = 0.0,
+        v_max: float = 10.0,
+        *,
+        stale_s: float = 0.05,
+        attach_timeout_s: float = 10.0,
+        safe_on_open: bool = True,
+    ):
+        super().__init__()
+        self.prefix = prefix
+        self.safe_voltage = float(safe_voltage)
+        self._v_min, self._v_max = float(v_min), float(v_max)
+        self.stale_s = float(stale_s)
+        self.attach_timeout_s = float(attach_timeout_s)
+        self.safe_on_open = safe_on_open
+        self._map: _Mapping | None = None
+        self.f: np.ndarray | None = None
+        self.i: np.ndarray | None = None
+        self._hb = -1
+        self._hb_t = 0.0
+        self._mono = time.monotonic
+
+    # -------------------------------------------------------------- lifecycle
+    def open(self) -> None:
+        name = twin_segment_name(self.prefix)
+        deadline = time.monotonic() + self.attach_timeout_s
+        L = TwinLayout
+        while True:
+            try:
+                m = _Mapping(name)
+                f = np.ndarray((L.WORDS,), np.float64, buffer=m.buf)
+                i = f.view(np.int64)
+                if int(i[L.MAGIC]) == L.MAGIC_VALUE and int(i[L.READY]) == 1:
+                    break
+                del f, i
+                m.close()
+            except FileNotFoundError:
+                pass
+            if time.monotonic() >= deadline:
+                raise HalError(
+                    f"twin process (shared memory {name!r}) not running after "
+                    f"{self.attach_timeout_s:g} s"
+                )
+            time.sleep(0.01)
+        self._map, self.f, self.i = m, f, i
+        self._req = np.ndarray((L.REQ_BYTES,), np.uint8, buffer=m.buf, offset=L.REQ_OFF)
+        self._ack = np.ndarray((L.ACK_BYTES,), np.uint8, buffer=m.buf, offset=L.ACK_OFF)
+        self._hb = int(i[L.HEARTBEAT])
+        self._hb_t = time.monotonic()
+        self._open = True
+        if self.safe_on_open:
+            self.write(self.safe_voltage)
+
+    def close(self) -> None:
+        """Write the safe voltage (best effort) and detach. The twin keeps running."""
+        if self._map is None:
+            self._open = False
+            return
+        self.write_safe()
+        self._open = False
+        self.f = self.i = self._req = self._ack = None
+        self._map.close()
+        self._map = None
+
+    # -------------------------------------------------------------- per tick
+    def read(self, out) -> None:
+        """Latest transducer volts into out[0:2]; never blocks."""
+        i = self.i
+        if i is None:
+            raise HalError("RemoteSimHal.read() before open()")
+        L = TwinLayout
+        e = i[L.READ_ERR]
+        if e != 0:
+            if e > 0:
+                i[L.READ_ERR] = e - 1
+            raise HalFault(
+                f"DAQmx error {TWIN_STALE_CODE} during read (simulated): device cannot be "
+                "accessed",
+                code=TWIN_STALE_CODE,
+            )
+        if i[L.READY] != 1:
+            raise HalFault("twin process stopped", code=TWIN_STALE_CODE)
+        hb = i[L.HEARTBEAT]
+        now = self._mono()
+        if hb != self._hb:
+            self._hb = hb
+            self._hb_t = now
+        elif now - self._hb_t > self.stale_s:
+            raise HalFault(
+                f"twin process stopped responding (no update for {now - self._hb_t:.3f} s)",
+                code=TWIN_STALE_CODE,
+            )
+        f = self.f
+        for _ in range(1000):
+            s1 = i[L.SENSOR_SEQ]
+            if s1 & 1:
+                continue
+            vp = f[L.V_P]
+            va = f[L.V_THETA]
+            if i[L.SENSOR_SEQ] == s1:
+                out[AI_PRESSURE] = vp
+                out[AI_ANGLE] = va
+                return
+        raise HalFault("twin sensor block never stable", code=TWIN_STALE_CODE)
+
+    def write(self, volts: float) -> None:
+        """Command the valve (clamped to v_min..v_max). May raise HalFault."""
+        i = self.i
+        if i is None:
+            raise HalError("RemoteSimHal.write() before open()")
+        L = TwinLayout
+        e = i[L.WRITE_ERR]
+        if e != 0:
+            if e > 0:
+                i[L.WRITE_ERR] = e - 1
+            raise HalFault(
+                f"DAQmx error {TWIN_STALE_CODE} during write (simulated): device cannot be "
+                "accessed",
+                code=TWIN_STALE_CODE,
+            )
+        v = float(volts)
+        if not math.isfinite(v):
+            raise HalFault(f"valve voltage is not finite: {volts!r}")
+        if v < self._v_min:
+            v = self._v_min
+        elif v > self._v_max:
+            v = self._v_max
+        self.f[L.U_CMD] = v
+        i[L.U_COUNT] = i[L.U_COUNT] + 1
+        self.last_written = v
+
+    # -------------------------------------------------------------- observation
+    def valve_voltage(self) -> float:
+        """The voltage the simulated valve applies now, V."""
+        return float(self.f[TwinLayout.U_APPLIED])
+
+    def commanded_voltage(self) -> float:
+        """The voltage last written by any client, V."""
+        return float(self.f[TwinLayout.U_CMD])
+
+    def plant_state(self) -> dict:
+        """Twin state (consistent snapshot): t, theta, omega, p_bar, u_applied, u_cmd."""
+        L, f, i = TwinLayout, self.f, self.i
+        for _ in range(10000):
+            s1 = int(i[L.SENSOR_SEQ])
+            if s1 & 1:
+                continue
+            d = {
+                "t": float(f[L.T_PLANT]),
+                "theta": float(f[L.THETA]),
+                "omega": float(f[L.OMEGA]),
+                "p_bar": float(f[L.P_BAR]),
+                "u_applied": float(f[L.U_APPLIED]),
+                "u_cmd": float(f[L.U_CMD]),
+                "v_p": float(f[L.V_P]),
+                "v_theta": float(f[L.V_THETA]),
+                "heartbeat": int(i[L.HEARTBEAT]),
+                "pid": int(i[L.PID]),
+                "running": int(i[L.READY]) == 1,
+            }
+            if int(i[L.SENSOR_SEQ]) == s1:
+                return d
+        raise HalError("twin state block never stable")
+
+    # -------------------------------------------------------------- faults
+    def _request(self, req: dict, timeout_s: float = 2.0) -> str:
+        L, i = TwinLayout, self.i
+        if i is None:
+            raise HalError("RemoteSimHal not open")
+        raw = json.dumps(req).encode()
+        if len(raw) >= L.REQ_BYTES:
+            raise ValueError("fault request too large")
+        i[L.FAULT_LOCK] = i[L.FAULT_LOCK] + 1
+        self._req[: len(raw)] = np.frombuffer(raw, np.uint8)
+        self._req[len(raw)] = 0
+        seq = int(i[L.FAULT_REQ_SEQ]) + 1
+        i[L.FAULT_REQ_SEQ] = seq
+        i[L.FAULT_LOCK] = i[L.FAULT_LOCK] + 1
+        deadline = time.monotonic() + timeout_s
+        while int(i[L.FAULT_ACK_SEQ]) < seq:
+            if time.monotonic() > deadline:
+                raise HalError(
+                    f"twin process did not answer the fault request within {timeout_s} s"
+                )
+            time.sleep(0.001)
+        msg = bytes(self._ack).split(b"\0", 1)[0].decode("utf-8", "replace")
+        if int(i[L.FAULT_ACK_CODE]) != 0:
+            raise ValueError(msg)
+        return msg
+
+    def inject(self, name: str, **kw) -> None:
+        """Switch on a twin fault (the names of :meth:`pam_rt.hal.sim.SimHal.inject`)."""
+        self._request({"op": "inject", "name": name, "kw": kw})
+
+    def clear_faults(self, name: str | None = None) -> None:
+        self._request({"op": "clear", "name": name, "kw": {}})
+
+    def request_shutdown(self) -> None:
+        """Ask the twin process to exit (as SIGTERM does)."""
+        self.i[TwinLayout.SHUTDOWN] = 1
