@@ -217,11 +217,20 @@ class Manager:
                 "--config", str(self.config_path), "--shm-prefix", self.prefix]
 
     def _start_twin(self) -> None:
-        from pam_rt.runtime import simproc
+        """The twin process (plays the rig), and the manager's own handle on its valve."""
+        from pam_rt.hal.sim_remote import RemoteSimHal
+        from pam_rt.twin.params import load_plant
 
-        self.twin = subprocess.Popen(simproc.command(self.config_path, self.prefix))
-        self._twin_hal = simproc.attach_remote(self.config_path, self.prefix,
-                                               timeout_s=self.settings.daemon.start_timeout_s)
+        self.twin = subprocess.Popen([sys.executable, "-m", "pam_rt.runtime.simproc",
+                                      "--config", str(self.config_path),
+                                      "--shm-prefix", self.prefix])
+        self.log(6, f"twin process started (pid {self.twin.pid})")
+        valve = load_plant(self.settings.calibration_dir).valve
+        hal = RemoteSimHal(self.prefix, valve.safe_voltage_V, valve.command.min_V,
+                           valve.command.max_V, safe_on_open=False,
+                           attach_timeout_s=self.settings.daemon.start_timeout_s)
+        hal.open()
+        self._twin_hal = hal
 
     def _start_control(self) -> None:
         self.control = subprocess.Popen(self._control_command())
@@ -481,8 +490,18 @@ class Manager:
             "run": run_info,
             "last_run": last,
             "recorder_errors": self.recorder_errors,
+            "twin": self._twin_state(),
             "version": __version__,
         }
+
+    def _twin_state(self) -> dict[str, Any] | None:
+        """What the twin process applies (the simulated rig's side of the valve)."""
+        if self._twin_hal is None:
+            return None
+        try:
+            return self._twin_hal.plant_state()
+        except Exception:  # noqa: BLE001 - observation only
+            return None
 
     def _h_start(self, args: dict[str, Any]) -> dict[str, Any]:
         from pam_rt.control.trajectory import Trajectory, load_trajectory, load_trajectory_text

@@ -117,8 +117,8 @@ def _metrics(header: dict[str, Any], data) -> dict[str, Any]:
     traj = Trajectory(segs, name=header["trajectory"]["name"])
     tracking = data[data["state"] == 2]
     t = tracking["t"] - tracking["t"][0]
-    return tracking_metrics(t, tracking["r"], tracking["rd"], tracking["theta"],
-                            tracking["omega"], traj)
+    return tracking_metrics(traj, t, tracking["r"], tracking["rd"], tracking["theta"],
+                            tracking["omega"])
 
 
 def _render_metrics(m: dict[str, Any]) -> Table:
@@ -126,9 +126,16 @@ def _render_metrics(m: dict[str, Any]) -> Table:
     t.add_column("metric")
     t.add_column("this run", justify="right")
     t.add_column("paper", justify="right")
-    for k, v in m.items():
-        if isinstance(v, int | float):
-            t.add_row(k, f"{v:.4g}", PAPER.get(k, ""))
+    for k in PAPER:
+        v = m.get(k)
+        if isinstance(v, list):  # one per steady state: the worst one
+            vals = [x for x in v if x == x]
+            cell = f"max {100 * max(vals):.2f} % ({len(vals)} states)" if vals else "-"
+        elif isinstance(v, int | float) and v == v:
+            cell = f"{v:.4g}"
+        else:
+            cell = "-"
+        t.add_row(k, cell, PAPER[k])
     return t
 
 

@@ -73,7 +73,7 @@ def _export(args: argparse.Namespace) -> int:
 def plot_recorded_run(state_dir: Path, run_id: str, out: Path | None = None) -> Path:
     """Write the PNG of a recorded run (pam_rt.control.plot); returns its path."""
     try:
-        from pam_rt.control.plot import plot_run
+        from pam_rt.control.plot import PlotUnavailable, plot_run
     except ImportError as exc:
         raise CommandError(f"plotting is not available: {exc}") from None
     try:
@@ -84,8 +84,11 @@ def plot_recorded_run(state_dir: Path, run_id: str, out: Path | None = None) -> 
         raise CommandError(f"run {run_id} has no ticks")
     png = Path(out) if out else recorder.runs_dir(state_dir) / run_id / f"{run_id}.png"
     traj = header.get("trajectory") or {}
-    plot_run(png, d["t"] - d["t"][0], d["r"], d["rd"], d["theta"], d["omega"], d["p_demand"],
-             d["p"], d["u"], title=f"{run_id} ({traj.get('name', '')})")
+    try:
+        plot_run(png, d["t"] - d["t"][0], d["r"], d["rd"], d["theta"], d["omega"],
+                 d["p_demand"], d["p"], d["u"], title=f"{run_id} ({traj.get('name', '')})")
+    except PlotUnavailable as exc:
+        raise CommandError(str(exc)) from None
     return png
 
 
