@@ -218,19 +218,13 @@ class Manager:
 
     def _start_twin(self) -> None:
         """The twin process (plays the rig), and the manager's own handle on its valve."""
-        from pam_rt.hal.sim_remote import RemoteSimHal
-        from pam_rt.twin.params import load_plant
+        from pam_rt.runtime import simproc
 
-        self.twin = subprocess.Popen([sys.executable, "-m", "pam_rt.runtime.simproc",
-                                      "--config", str(self.config_path),
-                                      "--shm-prefix", self.prefix])
+        self.twin = subprocess.Popen(simproc.command(self.config_path, self.prefix))
         self.log(6, f"twin process started (pid {self.twin.pid})")
-        valve = load_plant(self.settings.calibration_dir).valve
-        hal = RemoteSimHal(self.prefix, valve.safe_voltage_V, valve.command.min_V,
-                           valve.command.max_V, safe_on_open=False,
-                           attach_timeout_s=self.settings.daemon.start_timeout_s)
-        hal.open()
-        self._twin_hal = hal
+        self._twin_hal = simproc.attach_remote(
+            self.config_path, self.prefix, timeout_s=self.settings.daemon.start_timeout_s,
+            settings=self.settings, safe_on_open=False)
 
     def _start_control(self) -> None:
         self.control = subprocess.Popen(self._control_command())
@@ -800,19 +794,11 @@ def _remove_run(d: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pam_rt.commands.daemon import add_arguments
+
     p = argparse.ArgumentParser(prog="pam-rt daemon")
     add_arguments(p)
     return run_from_args(p.parse_args(argv))
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, metavar="FILE",
-                   help="daemon configuration (config/sim.yaml, config/rig.yaml)")
-    p.add_argument("--socket", metavar="PATH", help="Unix socket (default: daemon.socket, "
-                   "$RUNTIME_DIRECTORY/pam-rt.sock, /run/pam-rt/pam-rt.sock)")
-    p.add_argument("--state-dir", metavar="DIR", help="where runs are recorded (default: "
-                   "daemon.state_dir, $STATE_DIRECTORY, /var/lib/pam-rt)")
-    p.add_argument("--shm-prefix", metavar="NAME", help=argparse.SUPPRESS)
 
 
 def run_from_args(args: argparse.Namespace) -> int:

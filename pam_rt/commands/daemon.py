@@ -1,8 +1,23 @@
-"""``pam-rt daemon --config FILE [--socket PATH] [--state-dir DIR]``: the manager process."""
+"""``pam-rt daemon --config FILE [--socket PATH] [--state-dir DIR]``: the manager process.
+
+The manager itself lives in :mod:`pam_rt.daemon` (imported only when this command runs,
+so ``pam-rt --help`` and the client commands stay fast).
+"""
 
 from __future__ import annotations
 
 import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, metavar="FILE",
+                   help="daemon configuration (config/sim.yaml, config/rig.yaml)")
+    p.add_argument("--socket", metavar="PATH", help="Unix socket (default: daemon.socket, "
+                   "$RUNTIME_DIRECTORY/pam-rt.sock, /run/pam-rt/pam-rt.sock)")
+    p.add_argument("--state-dir", metavar="DIR", help="where runs are recorded (default: "
+                   "daemon.state_dir, $STATE_DIRECTORY, /var/lib/pam-rt)")
+    # Tests and tools that must know the shared-memory names; default: unique per daemon.
+    p.add_argument("--shm-prefix", metavar="NAME", help=argparse.SUPPRESS)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -12,8 +27,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from pam_rt.daemon import add_arguments
-
     p = sub.add_parser("daemon", help="run the controller daemon (manager + control process)")
     add_arguments(p)
     p.set_defaults(func=_run)
