@@ -20,6 +20,7 @@ import numpy as np
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
+from pam_rt.calibration import SensorCalibration
 from pam_rt.commands._common import CONFIG_DIR, CommandError, add_json_flag, console, emit
 from pam_rt.config import load
 from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError
@@ -61,11 +62,6 @@ def load_rig(config: str | Path) -> tuple[Any, DaqmxSettings, ValveParams, Senso
     valve = load(cal / "valve.yaml", ValveParams)
     sensors = load(cal / "sensors.yaml", SensorsParams)
     return settings, daqmx, valve, sensors
-
-
-def to_units(sensor: Sensor, volts: float) -> float:
-    """Engineering value of a reading: (V - offset_V) / gain_V_per_unit."""
-    return (volts - sensor.offset_V) / sensor.gain_V_per_unit
 
 
 def time_round_trips(hal: Hal, cycles: int, volts: float, progress=None) -> np.ndarray:
@@ -131,6 +127,8 @@ def hw_check(
         return report
 
     raw = np.zeros(N_AI)
+    cal = SensorCalibration.from_params(sensors)
+    to_units = {"pressure": cal.pressure_bar, "angle": cal.angle_rad}
     with DaqmxHal(daqmx, valve) as hal:
         hal.read(raw)
         readings = {}
@@ -141,7 +139,7 @@ def hw_check(
             readings[key] = {
                 "channel": getattr(daqmx, key).physical_channel,
                 "volts": v,
-                "value": to_units(s, v),
+                "value": to_units[key](v),
                 "unit": s.unit,
                 "plausible": bool(lo <= v <= hi),
                 "plausible_V": [lo, hi],

@@ -347,7 +347,7 @@ class DaqmxHal(Hal):
     def read(self, out: np.ndarray) -> None:
         """Fill ``out[AI_PRESSURE]``, ``out[AI_ANGLE]`` with volts (one driver call)."""
         if self.fault is not None:
-            raise self.fault
+            raise self.fault.with_traceback(None)  # re-raised per tick: don't grow a chain
         reader = self._reader
         if reader is None:
             raise HalError("DaqmxHal.read: the backend is not open")
@@ -373,7 +373,7 @@ class DaqmxHal(Hal):
         elif v > self._hi:
             v = self._hi
         if self.fault is not None and v != self.safe_voltage:
-            raise self.fault
+            raise self.fault.with_traceback(None)
         writer = self._writer
         if writer is None:
             raise HalError("DaqmxHal.write: the backend is not open")
