@@ -147,7 +147,8 @@ def make_daemon(tmp_path):
     made: list[Daemon] = []
 
     def make(overrides: dict | None = None, name: str = "d") -> Daemon:
-        d = Daemon(tmp_path / name if (tmp_path / name).mkdir() is None else tmp_path, overrides)
+        (tmp_path / name).mkdir()
+        d = Daemon(tmp_path / name, overrides)
         made.append(d)
         return d.start()
 

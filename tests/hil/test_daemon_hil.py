@@ -1,0 +1,237 @@
+"""The daemon end to end: a subprocess on the simulated HAL, driven only through the CLI.
+
+The twin runs in its own process in real time (``hal.sim.clock: realtime``) wherever the
+test needs what only that gives: a rig that outlives the control process, fault
+injection into a running plant. Trajectories are a few seconds long.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pam_rt.runtime import recorder as rec
+
+SAFE_V = 4.7  # calibration/valve.yaml safe_voltage_V
+TRACKING, HOLD, IDLE = 2, 1, 0
+
+#: ~3.5 s: lead-in from the resting joint to 0.3 rad, a climb to 0.6 rad, dwells.
+SHORT = """\
+name: hiltest
+kind: steps
+start: 0.3
+dwell_s: 0.8
+transition_s: 1.0
+steps:
+  - angle: 0.6
+"""
+#: Long enough to be interrupted.
+LONG = """\
+name: hillong
+kind: steps
+start: 0.3
+dwell_s: 3.0
+transition_s: 1.5
+steps:
+  - angle: 0.8
+  - angle: 0.4
+"""
+
+
+@pytest.fixture
+def traj(tmp_path):
+    def write(text: str, name: str = "t.yaml") -> str:
+        p = tmp_path / name
+        p.write_text(text)
+        return str(p)
+
+    return write
+
+
+def _twin_valve(st: dict) -> float:
+    return st["twin"]["u_applied"]
+
+
+def _wait_run(d, rid: str, timeout: float = 30.0) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        last = d.status()["last_run"]
+        if last and last["id"] == rid:
+            return last
+        time.sleep(0.1)
+    raise AssertionError(f"run {rid} did not end:\n{d.log()}")
+
+
+def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
+    """A trajectory runs to its end and is recorded tick by tick; garbage, oversized
+    requests and a second client hammering status do not disturb it."""
+    d = make_daemon()
+    path = traj(SHORT)
+    st0 = d.status()
+    assert st0["state"] == "IDLE" and abs(_twin_valve(st0) - SAFE_V) < 1e-9
+    assert "READY=1" in d.poll_notify() and "STATUS=" in d.poll_notify()
+
+    result = {}
+    t = threading.Thread(target=lambda: result.update(
+        zip(("rc", "out"), d.cli("start", path, "--wait", check=False), strict=True)))
+    t.start()
+    time.sleep(1.0)
+    # a malformed line, a non-object, an unknown command and an oversized line
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(str(d.socket))
+    s.sendall(b"garbage\n[1]\n" + json.dumps({"id": 1, "cmd": "explode"}).encode() + b"\n")
+    s.settimeout(5)
+    answers = b""
+    while answers.count(b"\n") < 3:
+        answers += s.recv(65536)
+    codes = [json.loads(x)["error"]["code"] for x in answers.splitlines()]
+    assert codes == ["BAD_REQUEST", "BAD_REQUEST", "UNKNOWN_COMMAND"]
+    s.sendall(b"x" * 200_000 + b"\n")
+    assert b"TOO_LARGE" in s.recv(65536)
+    s.close()
+    # a concurrent client polling
+    states = [d.status()["state"] for _ in range(5)]
+    assert "TRACKING" in states
+    rc_busy, busy = d.cli("start", path, check=False)
+    assert rc_busy == 1 and "BUSY" in busy["error"]
+    t.join(60)
+    assert result["rc"] == 0, result
+    end = result["out"]["end"]
+    assert end["end_state"] == "HOLD" and end["fault"] is None
+
+    _, runs = d.cli("runs")
+    (run,) = runs["runs"]
+    header, data = rec.load_run(d.state_dir, run["id"])
+    assert header["complete"] and header["trajectory"]["yaml"] == SHORT
+    assert header["ring_overflows"] == 0
+    ticks = data["tick"]
+    assert np.all(np.diff(ticks) == 1), "every tick recorded"
+    tr = data[data["state"] == TRACKING]
+    dur = header["trajectory"]["duration_s"]
+    assert abs(len(tr) / 1000.0 - dur) < 0.05
+    # tracks: small error at the end of each dwell, bounded during transitions
+    e = tr["theta"] - tr["r"]
+    assert np.max(np.abs(e)) < 0.3
+    assert np.mean(np.abs(e[-200:])) < 0.03
+    assert abs(tr["theta"][-1] - 0.6) < 0.05
+    # export and plot through the CLI
+    _, ex = d.cli("export", run["id"], "--format", "npz", "--out", str(tmp_path / "x.npz"))
+    z = np.load(ex["path"])
+    assert np.array_equal(z["tick"], ticks)
+    _, pl = d.cli("plot", "last", "--out", str(tmp_path / "x.png"))
+    assert Path(pl["path"]).stat().st_size > 10_000
+
+
+def test_stop_and_abort_end_at_safe_output(make_daemon, traj):
+    d = make_daemon()
+    path = traj(LONG)
+    _, started = d.cli("start", path)
+    time.sleep(2.0)
+    d.cli("stop")
+    end = _wait_run(d, started["run_id"])
+    assert end["end_state"] == "IDLE"
+    st = d.status()
+    assert st["state"] == "IDLE" and abs(_twin_valve(st) - SAFE_V) < 1e-9
+    _, data = rec.load_run(d.state_dir, started["run_id"])
+    assert 3 in set(data["state"].tolist())  # STOPPING ramped down
+    assert np.all(np.diff(data["tick"]) == 1)
+
+    d.cli("hold")
+    _, started = d.cli("start", path)
+    time.sleep(1.5)
+    d.cli("abort")
+    st = d.status()  # abort is immediate: acknowledged only once the loop took it
+    assert st["state"] == "IDLE"
+    time.sleep(0.05)
+    assert abs(_twin_valve(d.status()) - SAFE_V) < 1e-9
+    end = _wait_run(d, started["run_id"])
+    assert end["end_state"] == "IDLE"
+
+
+def test_sensor_and_limit_faults_latch_with_safe_output(make_daemon, traj):
+    d = make_daemon()
+    path = traj(LONG)
+    cases = [
+        (("open_wire_angle",), "SENSOR_ANGLE"),           # 10 V: outside the plausible window
+        (("open_wire_angle", "volts=4.75"), "ANGLE_LIMIT"),  # a plausible 1.64 rad: too high
+        (("open_wire_pressure", "volts=3.4"), "PRESSURE_LIMIT"),  # reads 6 bar
+    ]
+    for fault_args, expect in cases:
+        _, started = d.cli("start", path)
+        time.sleep(1.2)
+        d.cli("sim-fault", *fault_args)
+        end = _wait_run(d, started["run_id"], timeout=10)
+        assert end["end_state"] == "FAULT" and end["fault"] == expect, (end, d.log())
+        st = d.status()
+        assert st["state"] == "FAULT" and st["fault"] == expect
+        assert abs(_twin_valve(st) - SAFE_V) < 1e-9
+        _, data = rec.load_run(d.state_dir, started["run_id"])
+        assert data["state"][-1] == 4 and abs(data["u"][-1] - SAFE_V) < 1e-9
+        # latched: a new start is refused and changes nothing
+        rc, out = d.cli("start", path, check=False)
+        assert rc == 1 and "FAULTED" in out["error"]
+        d.cli("sim-fault", "clear")
+        d.cli("reset")
+        assert d.status()["state"] == "IDLE"
+
+
+def test_sigterm_mid_trajectory_exits_0_with_safe_output(make_daemon, traj):
+    d = make_daemon()
+    _, started = d.cli("start", traj(LONG))
+    time.sleep(1.5)
+    d.proc.send_signal(signal.SIGTERM)
+    assert d.proc.wait(20) == 0, d.log()
+    assert "STOPPING=1" in d.poll_notify()
+    header, data = rec.load_run(d.state_dir, started["run_id"])
+    assert header["complete"] and header["final_valve_V"] == pytest.approx(SAFE_V)
+    assert np.all(np.diff(data["tick"]) == 1)
+    assert not d.socket.exists()
+    assert not [n for n in os.listdir("/dev/shm") if n.startswith(d.prefix)]
+
+
+def test_sigkill_of_control_process_manager_takes_over(make_daemon, traj):
+    d = make_daemon()
+    _, started = d.cli("start", traj(LONG))
+    time.sleep(1.5)
+    st = d.status()
+    assert st["state"] == "TRACKING" and _twin_valve(st) != SAFE_V
+    os.kill(st["control_pid"], signal.SIGKILL)
+    t0 = time.monotonic()
+    while (st := d.status())["state"] != "FAULT":
+        assert time.monotonic() - t0 < 5
+    assert st["fault"] == "CONTROL_PROCESS_DIED" and not st["control_alive"]
+    assert st["twin"]["u_cmd"] == pytest.approx(SAFE_V)
+    time.sleep(0.05)
+    assert _twin_valve(d.status()) == pytest.approx(SAFE_V)
+    assert "CONTROL_PROCESS_DIED" in d.log()
+    end = _wait_run(d, started["run_id"])
+    assert end["end_state"] == "FAULT"
+    rc, out = d.cli("hold", check=False)
+    assert rc == 1 and "FAULTED" in out["error"]
+    d.cli("reset")
+    st = d.status()
+    assert st["state"] == "IDLE" and st["control_alive"]
+
+
+def test_recording_survives_sigkill_of_the_whole_daemon(make_daemon, traj):
+    d = make_daemon()
+    _, started = d.cli("start", traj(LONG))
+    t_start = time.monotonic()
+    time.sleep(2.5)
+    elapsed = time.monotonic() - t_start
+    os.killpg(d.proc.pid, signal.SIGKILL)
+    d.proc.wait()
+    header, data = rec.load_run(d.state_dir, started["run_id"])
+    assert header["complete"] is False
+    assert np.all(np.diff(data["tick"]) == 1)
+    assert data["state"][0] == TRACKING
+    # the spec allows the last second; raw unbuffered appends lose only the last drain
+    assert len(data) / 1000.0 >= elapsed - 0.5, (len(data), elapsed)
