@@ -102,8 +102,10 @@ class Prompter(Protocol):
 class RichPrompter:
     """Interactive prompts on a rich console (stderr when stdout carries JSON)."""
 
-    def __init__(self, con: Console) -> None:
+    def __init__(self, con: Console, stream=None) -> None:
         self.console = con
+        #: Where answers are read from (None = the terminal).
+        self.stream = stream
 
     def say(self, text: str) -> None:
         self.console.print(text)
@@ -114,15 +116,17 @@ class RichPrompter:
     def ask_float(self, question: str, default: float | None = None) -> float:
         while True:
             if default is None:
-                v = FloatPrompt.ask(question, console=self.console)
+                v = FloatPrompt.ask(question, console=self.console, stream=self.stream)
             else:
-                v = FloatPrompt.ask(question, console=self.console, default=default)
+                v = FloatPrompt.ask(
+                    question, console=self.console, default=default, stream=self.stream
+                )
             if math.isfinite(v):
                 return float(v)
             self.console.print("[red]please enter a finite number[/]")
 
     def confirm(self, question: str, default: bool = False) -> bool:
-        return Confirm.ask(question, console=self.console, default=default)
+        return Confirm.ask(question, console=self.console, default=default, stream=self.stream)
 
 
 # --------------------------------------------------------------------------- procedure

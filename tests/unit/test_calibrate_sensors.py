@@ -223,3 +223,25 @@ def test_interrupt_mid_procedure_leaves_the_valve_safe(out):
         run(out, hal, Script(answers))
     assert hal.writes[-2:] == [SAFE, SAFE]  # point's finally, then close
     assert hal.events == ["open", "close"] and out.read_bytes() == before
+
+
+def test_rich_prompter_reads_numbers_defaults_and_confirmations():
+    import io
+
+    from rich.console import Console
+
+    class Terminal:
+        """Lines as input() returns them (without the newline)."""
+
+        def __init__(self, *lines):
+            self.lines = iter(lines)
+
+        def readline(self):
+            return next(self.lines)
+
+    con = Console(file=io.StringIO(), force_terminal=False)
+    p = calibrate.RichPrompter(con, stream=Terminal("abc", "nan", "4.25", "", "y"))
+    assert p.ask_float("gauge, bar") == 4.25  # "abc" and "nan" are asked again
+    assert p.ask_float("angle, rad", default=-0.02) == -0.02  # Enter takes the default
+    assert p.confirm("write?") is True
+    assert "finite" in con.file.getvalue()

@@ -275,3 +275,34 @@ def test_fallback_retries_a_busy_device_then_gives_up_with_the_code():
         with pytest.raises(HalError) as info:
             open_safe_output(quick, VALVE)
     assert info.value.code == -50103 and "another process" in str(info.value)
+
+
+def test_reset_waits_for_a_lost_device_when_configured_and_fails_clearly_when_not():
+    patient = dataclasses.replace(SETTINGS, reconnect_timeout_s=0.5, retry_interval_s=0.01)
+    lost = DaqError("Device cannot be accessed.", -201003)
+    with daqmx_interpreter() as interp:
+        hal = DaqmxHal(patient, VALVE)
+        hal.open()
+        # Device gone for the first two attempts to rebuild the output task.
+        counter = iter(range(100, 200))
+        interp.create_task.side_effect = [lost, lost] + [(f"task{n}", True) for n in counter]
+        hal.reset()
+        assert hal.is_open and interp.create_task.call_count == 2 + 3 + 1
+        hal.close()
+        impatient = DaqmxHal(SETTINGS, VALVE)  # reconnect_timeout_s = 0: one attempt
+        interp.create_task.side_effect = [("task9", True), ("task10", True), lost]
+        impatient.open()
+        with pytest.raises(HalError) as info:
+            impatient.reset()
+    assert info.value.code == -201003 and not impatient.is_open
+
+
+def test_using_the_backend_before_open_is_a_clear_error():
+    with daqmx_interpreter():
+        hal = DaqmxHal(SETTINGS, VALVE)
+        with pytest.raises(HalError, match="not open"):
+            hal.read(np.zeros(N_AI))
+        with pytest.raises(HalError, match="not open"):
+            hal.write(5.0)
+        assert not hal.write_safe()
+        hal.close()  # closing what was never opened is fine

@@ -105,3 +105,17 @@ def test_rate_recommendation_leaves_the_margin():
     st = round_trip_stats(np.array([1e-3] * 999 + [5e-3]))
     assert st["p50_us"] == pytest.approx(1000.0) and st["max_us"] == pytest.approx(5000.0)
     assert 1000.0 < st["p99_9_us"] < 5000.0
+
+
+def test_human_report_shows_tables_and_the_recommendation(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "160")
+    ai = FakeAi((1.8, 2.84))
+    with daqmx_interpreter(ai) as interp:
+        fake_devices(interp, RIG_DEVICES)
+        rc = main(["hw-check", "--config", RIG, "--cycles", "20"])
+    out = capsys.readouterr().out
+    for text in ("NI-DAQmx devices", "cDAQ-9178", "NI 9269", "NI 9205", "read+write round trip",
+                 "p99.9", "configured loop.rate_hz: 250 Hz", "bar", "rad"):
+        assert text in out, text
+    assert ("recommended loop rate" in out) or ("no candidate rate" in out)
+    assert rc in (0, 1)
