@@ -23,17 +23,7 @@ from pam_rt.config import load, spec
 from pam_rt.control.settings import ControlSettings
 from pam_rt.daemon_settings import DaemonSettings
 from pam_rt.hal.daqmx_settings import DaqmxSettings
-
-try:
-    from pam_rt.hal.sim import SimSettings
-except ImportError:  # pragma: no cover - until pam_rt/hal/sim.py lands (twin engineer)
-
-    @dataclass(frozen=True)
-    class SimSettings:  # type: ignore[no-redef]
-        clock: Literal["virtual", "realtime"] = "virtual"
-        seed: int = 0
-        initial_angle_rad: float = 0.0
-
+from pam_rt.hal.sim import SimSettings
 
 __all__ = [
     "LoopSettings",
@@ -68,8 +58,12 @@ class LoopSettings:
     #: last bin; the exact max is kept separately).
     hist_bin_us: float = spec(default=1.0, gt=0.0, le=1000.0)
     hist_bins: int = spec(default=5000, ge=100, le=200000)
-    #: The status block is refreshed every this many ticks.
+    #: The status block is refreshed every this many ticks (and on every state change).
     status_every_ticks: int = spec(default=10, ge=1, le=100000)
+    #: Virtual clock only (hal.sim.clock: virtual in the daemon): run at this multiple of
+    #: real time; 0 = as fast as the CPU allows. The loop then also waits for the
+    #: manager to drain the telemetry ring rather than lose records.
+    virtual_speed: float = spec(default=1.0, ge=0.0, le=1000.0)
 
 
 @dataclass(frozen=True)
