@@ -1,0 +1,162 @@
+"""Inner feedback-linearisation pressure loop: the law against the flow equations, and
+closed-loop steps and sines on the twin."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from pam_rt import REPO_ROOT
+from pam_rt.calibration import SensorCalibration
+from pam_rt.control.pressure import PressureController
+from pam_rt.control.velocity import VelocityEstimator
+from pam_rt.hal.sim import SimHal, SimSettings
+from pam_rt.twin.mechanism import contraction_m
+from pam_rt.twin.params import load_plant
+from pam_rt.twin.plant import steady_pressure_bar_plant
+from pam_rt.twin.valve import orifice_areas_m2
+
+PLANT = load_plant(REPO_ROOT / "calibration")
+
+
+def _psi(pr: float, kappa: float) -> float:
+    """Saint-Venant flow function, written out here (paper eq. 5 plus the choked branch)."""
+    b = (2.0 / (kappa + 1.0)) ** (kappa / (kappa - 1.0))
+    if pr >= 1.0:
+        return 0.0
+    pr = max(pr, b)
+    inner = pr ** (2.0 / kappa) - pr ** ((kappa + 1.0) / kappa)
+    return math.sqrt(2.0 * kappa / (kappa - 1.0) * inner)
+
+
+def _dpdt_bar_s(volts: float, p_bar: float, theta: float, omega: float) -> float:
+    """Pressure rate the chamber gets from ``volts`` (eq. 3-5 evaluated independently)."""
+    v = PLANT.valve
+    g = v.gas
+    xi = max(-1.0, min(1.0, (volts - v.command.centre_V) / v.command.half_span_V))
+    a_f, a_v = orifice_areas_m2(xi, v.flow)
+    patm = g.atmosphere_bar * 1e5
+    p = p_bar * 1e5 + patm
+    ps = v.supply_bar * 1e5 + patm
+    srt = math.sqrt(g.R_J_per_kgK * g.T_K)
+    mdot = a_f * ps * _psi(p / ps, g.kappa) / srt - a_v * p * _psi(patm / p, g.kappa) / srt
+    mus = PLANT.muscle
+    mech = PLANT.mechanism
+    s = contraction_m(theta, mech)
+    vol = np.polyval(list(reversed(mus.volume_poly_m3)), s) + mus.dead_volume_m3
+    dvds = np.polyval(np.polyder(list(reversed(mus.volume_poly_m3))), s)
+    h = 1e-6
+    dsdth = (contraction_m(theta + h, mech) - contraction_m(theta - h, mech)) / (2 * h)
+    dp = g.kappa / vol * (g.R_J_per_kgK * g.T_K * mdot - p * dvds * dsdth * omega)
+    return dp / 1e5
+
+
+@pytest.mark.parametrize(
+    ("p_bar", "rate", "omega", "case"),
+    [
+        (0.5, 20.0, 0.0, "fill, choked (p/ps < 0.528)"),
+        (3.0, 15.0, 0.0, "fill, subsonic (p/ps > 0.528)"),
+        (1.5, -20.0, 0.0, "vent, choked (patm/p < 0.528)"),
+        (0.5, -3.0, 0.0, "vent, subsonic"),
+        (0.90, -10.0, 0.0, "vent, just subsonic"),
+        (0.91, -10.0, 0.0, "vent, just choked"),
+        (1.0, 0.0, 0.8, "hold while the arm rises (volume grows)"),
+        (1.0, 0.0, -0.8, "hold while the arm falls"),
+        (1.2, 0.0, 0.0, "hold at rest: leakage balance"),
+    ],
+)
+def test_law_delivers_the_requested_rate(p_bar, rate, omega, case):
+    pc = PressureController(PLANT, kp_per_s=40.0)
+    theta = 0.7
+    u = pc.step(p_bar, rate, p_bar, theta, omega)  # p_d = p: r = p_d' = rate
+    assert not pc.saturated, case
+    assert 0.0 < u < 10.0
+    got = _dpdt_bar_s(u, p_bar, theta, omega)
+    assert got == pytest.approx(rate, abs=2e-3 * max(1.0, abs(rate))), case
+
+
+def test_kp_term_and_the_choking_boundary_is_continuous():
+    pc = PressureController(PLANT, kp_per_s=40.0)
+    # r = p_d' + Kp (p_d - p): demand 0.1 bar above p at rest asks for 4 bar/s.
+    u = pc.step(1.1, 0.0, 1.0, 0.7, 0.0)
+    assert pc.r_bar_s == pytest.approx(4.0)
+    assert _dpdt_bar_s(u, 1.0, 0.7, 0.0) == pytest.approx(4.0, rel=2e-3)
+    # Venting across the choking boundary (patm / p = 0.528 at 0.906 bar gauge).
+    ps = np.linspace(0.85, 0.95, 201)
+    us = np.array([pc.step(p, -5.0, p, 0.7, 0.0) for p in ps])
+    assert np.max(np.abs(np.diff(us))) < 5e-4
+
+
+def test_saturation_and_leakage_compensation():
+    pc = PressureController(PLANT, kp_per_s=40.0)
+    assert pc.step(5.0, 0.0, 0.5, 0.5, 0.0) == 10.0 and pc.saturated
+    assert pc.step(0.0, 0.0, 3.0, 0.5, 0.0) == 0.0 and pc.saturated
+    # Holding needs slightly less than the centre voltage: supply leakage is balanced
+    # by exhaust leakage (twin.md: 4.90-4.94 V for 0-2 bar).
+    for p in (0.3, 1.0, 2.0):
+        v = pc.hold_volts(p, 0.7)
+        assert 4.88 < v < 4.97
+    # NaN from a broken sensor never reaches the valve as NaN.
+    assert pc.step(1.0, 0.0, float("nan"), 0.5, 0.0) == PLANT.valve.safe_voltage_V
+
+
+def test_fill_side_below_mirrors_the_command():
+    cmd = dataclasses.replace(PLANT.valve.command, fill_side="below")
+    plant_b = dataclasses.replace(PLANT, valve=dataclasses.replace(PLANT.valve, command=cmd))
+    a = PressureController(PLANT, 40.0).step(1.0, 8.0, 1.0, 0.5, 0.0)
+    b = PressureController(plant_b, 40.0).step(1.0, 8.0, 1.0, 0.5, 0.0)
+    assert a - 5.0 == pytest.approx(5.0 - b)
+
+
+def _run_on_twin(demand, duration_s, p_start, rate_hz=1000.0):
+    """Closed pressure loop on the twin (arm free), sensors through calibration."""
+    T = 1.0 / rate_hz
+    theta0 = brentq(lambda th: steady_pressure_bar_plant(PLANT, th) - p_start, 0.1, 1.5)
+    cal = SensorCalibration.from_params(PLANT.sensors)
+    hal = SimHal(PLANT, SimSettings(initial_angle_rad=theta0, seed=3), T)
+    pc = PressureController(PLANT, kp_per_s=40.0)
+    ve = VelocityEstimator(T, 20.0, 0.8)
+    raw = np.zeros(2)
+    n = int(round(duration_s * rate_hz))
+    t = np.arange(n) * T
+    p = np.empty(n)
+    with hal:
+        hal.read(raw)
+        ve.reset(cal.angle_rad(float(raw[1])))
+        for k in range(n):
+            th = cal.angle_rad(float(raw[1]))
+            pm = cal.pressure_bar(float(raw[0]))
+            pd, pdd = demand(t[k])
+            hal.write(pc.step(pd, pdd, pm, th, ve.step(th)))
+            p[k] = hal.twin.p_bar
+            hal.read(raw)
+    return t, p
+
+
+@pytest.mark.parametrize("rate_hz", [1000.0, 250.0])
+def test_step_0p5_to_1p5_bar_settles_fast_without_overshoot(rate_hz):
+    t0 = 0.3
+    t, p = _run_on_twin(lambda t: (0.5 if t < t0 else 1.5, 0.0), 1.2, 0.5, rate_hz)
+    after = t >= t0
+    outside = np.nonzero(after & (np.abs(p - 1.5) > 0.02 * 1.5))[0]
+    settle = t[outside[-1]] - t0 if outside.size else 0.0
+    overshoot = (np.max(p[after]) - 1.5) / (1.5 - 0.5)
+    assert settle < 0.3
+    assert overshoot < 0.05
+    assert abs(p[t < t0][-1] - 0.5) < 0.02
+
+
+def test_1hz_sine_of_0p3_bar_is_tracked_within_10_percent():
+    w = 2.0 * math.pi
+    t, p = _run_on_twin(
+        lambda t: (1.0 + 0.3 * math.sin(w * t), 0.3 * w * math.cos(w * t)), 3.0, 1.0
+    )
+    m = t >= 1.0
+    basis = np.c_[np.sin(w * t[m]), np.cos(w * t[m]), np.ones(m.sum())]
+    coef = np.linalg.lstsq(basis, p[m], rcond=None)[0]
+    amp = math.hypot(coef[0], coef[1])
+    assert abs(amp / 0.3 - 1.0) < 0.10
