@@ -63,7 +63,9 @@ def test_full_check_over_the_autospecd_api(capsys):
     # The recommendation is the highest rate whose period keeps p99.9 within the margin.
     rec = report["recommended_rate_hz"]
     assert rec == recommend_rate(rt["p99_9_us"] * 1e-6, CANDIDATES, 0.5)
-    assert rc == 0 and report["ok"]
+    # Readings are plausible: the verdict hangs on the measured round trip only (a mock
+    # call is fast, but this machine is shared).
+    assert report["ok"] == report["configured_rate_ok"] and rc == (0 if report["ok"] else 1)
     # Only the safe voltage was ever written; the timed cycles all went to the driver.
     writes = {c.args[3] for c in interp.write_analog_scalar_f64.call_args_list}
     assert writes == {4.7}
@@ -119,3 +121,28 @@ def test_human_report_shows_tables_and_the_recommendation(capsys, monkeypatch):
         assert text in out, text
     assert ("recommended loop rate" in out) or ("no candidate rate" in out)
     assert rc in (0, 1)
+
+
+@pytest.mark.parametrize(
+    ("round_trip_s", "recommended", "rc"),
+    [(0.4e-3, 1000.0, 0), (1.5e-3, 250.0, 0), (3.0e-3, 100.0, 1), (20e-3, None, 1)],
+)
+def test_verdict_follows_the_measured_round_trip(capsys, monkeypatch, round_trip_s, recommended,
+                                                  rc):
+    import numpy as np
+
+    from pam_rt.commands import hw_check
+
+    def fixed(hal, cycles, volts, progress=None):
+        for _ in range(cycles):
+            hal.read(np.zeros(2))
+            hal.write(volts)
+        return np.full(cycles, round_trip_s)
+
+    monkeypatch.setattr(hw_check, "time_round_trips", fixed)
+    with daqmx_interpreter(FakeAi((1.8, 2.84))) as interp:
+        fake_devices(interp, RIG_DEVICES)
+        assert main(["hw-check", "--config", RIG, "--cycles", "20", "--json"]) == rc
+    report = json.loads(capsys.readouterr().out)
+    assert report["recommended_rate_hz"] == recommended
+    assert report["configured_rate_ok"] == (rc == 0)  # rig.yaml runs at 250 Hz
