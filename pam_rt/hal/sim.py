@@ -58,6 +58,33 @@ FAULT_NAMES = (
     "write_error",
 )
 
+#: Keywords each fault accepts.
+_FAULT_KW: dict[str, tuple[str, ...]] = {
+    "open_wire_pressure": ("volts",),
+    "open_wire_angle": ("volts",),
+    "noise_burst": ("sigma", "duration"),
+    "valve_stuck": (),
+    "supply_loss": ("bar",),
+    "read_error": ("count",),
+    "write_error": ("count",),
+}
+
+
+def _checked(fault: str, key: str, value) -> float:
+    """A fault keyword as a float, or ValueError naming the fault, key and problem."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"fault {fault!r}: {key} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"fault {fault!r}: {key} must be finite, got {value!r}")
+    if key in ("sigma", "duration", "bar") and v < 0.0:
+        raise ValueError(f"fault {fault!r}: {key} must be >= 0, got {value!r}")
+    if key == "count" and not (v == -1 or (v >= 1 and v == int(v))):
+        raise ValueError(f"fault {fault!r}: count must be an integer >= 1 (or -1), got {value!r}")
+    return v
+
+
 #: Length of the ring of recent valve writes kept for tests.
 WRITE_HISTORY_LEN = 1024
 
@@ -199,31 +226,43 @@ class SimHal(Hal):
 
     # -------------------------------------------------------------- faults
     def inject(self, name: str, **kw) -> None:
-        """Switch on a fault (names in the module docstring)."""
+        """Switch on a fault (names and keywords in the module docstring).
+
+        Unknown names or keywords and out-of-range values raise ValueError and change
+        nothing.
+        """
         if name not in FAULT_NAMES:
             raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        allowed = _FAULT_KW[name]
+        extra = sorted(set(kw) - set(allowed))
+        if extra:
+            raise ValueError(
+                f"fault {name!r}: unknown keyword(s) {', '.join(extra)}; "
+                f"accepted: {', '.join(allowed) or 'none'}"
+            )
+        vals = {k: _checked(name, k, v) for k, v in kw.items()}
         sens = self.params.sensors
         if name == "open_wire_pressure":
-            self._pin_p = float(kw.get("volts", sens.pressure.range_V[1]))
+            self._pin_p = vals.get("volts", sens.pressure.range_V[1])
         elif name == "open_wire_angle":
-            self._pin_a = float(kw.get("volts", sens.angle.range_V[1]))
+            self._pin_a = vals.get("volts", sens.angle.range_V[1])
         elif name == "noise_burst":
-            sigma = float(kw.get("sigma", 0.5))
-            duration = float(kw.get("duration", 0.1))
-            self.twin.extra_noise_sigma_V = sigma
-            self._burst_end = self.twin.t + duration
+            self.twin.extra_noise_sigma_V = vals.get("sigma", 0.5)
+            self._burst_end = self.twin.t + vals.get("duration", 0.1)
         elif name == "valve_stuck":
             self._stuck = True
         elif name == "supply_loss":
-            self.twin.set_supply_bar(float(kw.get("bar", 0.0)))
+            self.twin.set_supply_bar(vals.get("bar", 0.0))
         elif name == "read_error":
-            self._read_err = int(kw.get("count", -1))
+            self._read_err = int(vals.get("count", -1))
         elif name == "write_error":
-            self._write_err = int(kw.get("count", -1))
+            self._write_err = int(vals.get("count", -1))
         self.faults[name] = dict(kw)
 
     def clear_faults(self, name: str | None = None) -> None:
         """Switch off one fault, or all of them (``name=None``)."""
+        if name is not None and name not in FAULT_NAMES:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
         names = list(self.faults) if name is None else [name]
         for n in names:
             if n == "open_wire_pressure":

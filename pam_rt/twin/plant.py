@@ -29,9 +29,13 @@ advanced *exactly* (closed-form ZOH transition of the linear 2nd-order system, s
 100 Hz spool costs no accuracy), and (theta, omega, p, F_h) by classical 4th-order
 Runge-Kutta with the spool position at the stage times taken from that exact solution.
 The sensor lag is advanced exactly for a held input at the end of the call. Accuracy
-(tests/unit/test_twin_integrator.py): at 1 kHz with one substep the angle stays within
-about 1 mrad and the pressure within about 0.01 bar of a 10 us reference on full-open
-steps and chirps.
+(tests/unit/test_twin_integrator.py, 1 kHz, one substep, against 25 us substeps): on
+full-open valve steps 10/5/0/7 V (fills to supply, hits the upper stop) the angle stays
+within 2.8 mrad and the pressure within 0.004 bar; on a +-4 V chirp 0.5-5.5 Hz within
+1.3 mrad and 0.002 bar (tests assert 5 mrad / 0.01 bar and 3 mrad / 0.005 bar). The
+error is first order in the step near the non-smooth points (stop contact, orifice
+edges), about halving at 0.5 ms. Stable: the stiffest mode (laminar flow at a wide-open
+valve near supply pressure, about 1500 1/s) stays inside RK4's region at 1 ms.
 
 Everything in :meth:`Twin.step` and :meth:`Twin.sample_volts` is scalar ``math`` on
 floats held in closure cells: no numpy, no allocation beyond small tuples.
@@ -322,7 +326,9 @@ class Twin:
 
     # ------------------------------------------------------------------ dynamics
     def step(self, u_volts: float, dt: float) -> None:
-        """Advance by ``dt`` [s] holding the valve voltage ``u_volts`` [V]."""
+        """Advance by ``dt`` [s] (> 0) holding the valve voltage ``u_volts`` [V]."""
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
         cmd = self._cmd
         x = (u_volts - cmd.centre_V) / cmd.half_span_V
         if cmd.fill_side == "below":

@@ -229,3 +229,26 @@ def test_settings_schema_loads_and_rejects_bad_values():
         from_mapping({"clock": "wall"}, SimSettings)
     with pytest.raises(ConfigError, match="perturb.force_scale"):
         from_mapping({"perturb": {"force_scale": -1.0}}, SimSettings)
+
+
+@pytest.mark.parametrize(
+    ("name", "kw", "match"),
+    [("noise_burst", {"sigmaa": 1.0}, "unknown keyword"),
+     ("noise_burst", {"sigma": -1.0}, "sigma must be >= 0"),
+     ("supply_loss", {"bar": float("nan")}, "finite"),
+     ("read_error", {"count": 0}, "count"),
+     ("open_wire_angle", {"volts": "high"}, "number"),
+     ("valve_stuck", {"on": True}, "accepted: none")],
+)
+def test_bad_fault_keywords_are_rejected_and_change_nothing(hal, name, kw, match):
+    with pytest.raises(ValueError, match=match):
+        hal.inject(name, **kw)
+    assert hal.faults == {}
+    raw = np.zeros(N_AI)
+    hal.read(raw)
+    assert CAL.plausible(raw) == 0
+
+
+def test_clear_unknown_fault_is_rejected(hal):
+    with pytest.raises(ValueError, match="unknown fault"):
+        hal.clear_faults("gremlins")
