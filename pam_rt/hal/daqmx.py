@@ -115,14 +115,14 @@ def describe_daq_error(exc: DaqError, during: str) -> str:
     first = _first_line(exc)
     if code in DEVICE_LOST_CODES:
         return (
-            f"NI-DAQmx device lost during {during} (error {code} {name}): {first} "
-            "Check the USB cable, the chassis power and USB autosuspend"
+            f"NI-DAQmx device lost during {during} (error {code} {name}): "
+            f"{first.rstrip('.')}; check the USB cable, the chassis power and USB autosuspend"
         )
     if code in BUSY_CODES:
         return (
             f"NI-DAQmx device busy during {during} (error {code} {name}): another process "
             "holds the device (another pam-rt daemon, an NI MAX test panel, a script); "
-            "stop it and retry"
+            f"stop it and retry ({first.rstrip('.')})"
         )
     return f"NI-DAQmx error {code} ({name}) during {during}: {first}"
 

@@ -7,6 +7,7 @@ Names are NI-DAQmx device names as NI MAX / ``nilsdev`` shows them: the chassis
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -14,6 +15,14 @@ from pam_rt.config import spec
 
 #: NI 9205 input terminal configurations (NI-DAQmx ``TerminalConfiguration`` names).
 TerminalConfig = Literal["RSE", "NRSE", "DIFF"]
+#: NI 9205 differential pairs: ai0-7 with ai8-15, ai16-23 with ai24-31.
+_DIFF_PAIR_OFFSET = 8
+_AI_INDEX = re.compile(r"/ai(\d+)$")
+
+
+def _ai_index(chan: str) -> int | None:
+    m = _AI_INDEX.search(chan)
+    return int(m.group(1)) if m else None
 
 
 @dataclass(frozen=True)
@@ -111,10 +120,14 @@ class DaqmxSettings:
     hw_check: HwCheckSettings = field(default_factory=HwCheckSettings)
 
     def __post_init__(self) -> None:
-        chans = [self.valve.physical_channel, self.pressure.physical_channel,
-                 self.angle.physical_channel]
+        chans = [
+            self.valve.physical_channel,
+            self.pressure.physical_channel,
+            self.angle.physical_channel,
+        ]
         if len(set(chans)) != len(chans):
             raise ValueError(f"physical channels must be distinct, got {chans}")
+        self._check_diff_pairs()
         for what, chan, mod in (
             ("valve", self.valve.physical_channel, self.ao_module),
             ("pressure", self.pressure.physical_channel, self.ai_module),
@@ -124,3 +137,29 @@ class DaqmxSettings:
                 raise ValueError(
                     f"{what}.physical_channel {chan!r} is not on module {mod.device!r}"
                 )
+
+    def _check_diff_pairs(self) -> None:
+        """A DIFF input on the NI 9205 also takes its negative pin (ai<n+8>)."""
+        used = {}
+        for what in ("pressure", "angle"):
+            ch: AiChannelSettings = getattr(self, what)
+            n = _ai_index(ch.physical_channel)
+            if n is None:
+                continue
+            used[n] = what
+            if ch.terminal_config == "DIFF":
+                if (n // _DIFF_PAIR_OFFSET) % 2 != 0:
+                    raise ValueError(
+                        f"{what}: DIFF needs the positive input of a pair (ai0-7 or ai16-23), "
+                        f"got {ch.physical_channel!r}"
+                    )
+        for what in ("pressure", "angle"):
+            ch = getattr(self, what)
+            n = _ai_index(ch.physical_channel)
+            if n is not None and ch.terminal_config == "DIFF":
+                other = used.get(n + _DIFF_PAIR_OFFSET)
+                if other is not None:
+                    raise ValueError(
+                        f"{what}: DIFF on ai{n} uses ai{n + _DIFF_PAIR_OFFSET} as its negative "
+                        f"input, which is the {other} channel"
+                    )

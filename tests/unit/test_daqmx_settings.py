@@ -52,6 +52,10 @@ def _daqmx(**over):
         ({"ai_module.slot": 9}, "must be <= 8"),
         ({"timeout_s": 0.0}, "must be > 0"),
         ({"hw_check.margin_frac": 1.5}, "must be <= 1"),
+        ({"pressure.terminal_config": "DIFF", "angle.physical_channel": "cDAQ1Mod2/ai8"},
+         "which is the angle channel"),
+        ({"angle.terminal_config": "DIFF", "angle.physical_channel": "cDAQ1Mod2/ai9"},
+         "positive input of a pair"),
     ],
 )
 def test_bad_daqmx_settings_name_the_problem(override, message):
@@ -64,3 +68,8 @@ def test_unknown_key_is_refused():
     base["valve"]["physical_chanel"] = "cDAQ1Mod1/ao0"
     with pytest.raises(ConfigError, match="valve.physical_chanel: unknown key"):
         from_mapping(base, DaqmxSettings, source="rig.yaml")
+
+
+def test_diff_pairs_that_do_not_collide_are_fine():
+    d = _daqmx(**{"pressure.terminal_config": "DIFF", "angle.terminal_config": "DIFF"})
+    assert (d.pressure.terminal_config, d.angle.terminal_config) == ("DIFF", "DIFF")
