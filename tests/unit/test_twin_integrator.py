@@ -7,6 +7,8 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pam_rt import REPO_ROOT
 from pam_rt.hal.base import N_AI
@@ -149,3 +151,24 @@ def test_step_and_sample_allocate_nothing_lasting():
     tracemalloc.stop()
     grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
     assert grown < 4096
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    volts=st.lists(st.floats(-5.0, 15.0), min_size=5, max_size=20),
+    hold=st.integers(1, 50),
+    dt=st.sampled_from([1e-4, 1e-3, 4e-3, 1e-2]),
+    theta0=st.floats(0.0, 1.5),
+)
+def test_any_voltage_sequence_stays_physical(volts, hold, dt, theta0):
+    """Whatever the input (also out of 0..10 V) and period: finite, pressure between
+    atmosphere and supply, angle within the stops' penetration."""
+    tw = Twin(P, theta0=theta0)
+    tol = 1e-3
+    for u in volts:
+        for _ in range(hold):
+            tw.step(u, dt)
+            assert -tol <= tw.p_bar <= P.valve.supply_bar + tol
+            assert P.mechanism.stops.lower_rad - 0.1 < tw.theta
+            assert tw.theta < P.mechanism.stops.upper_rad + 0.1
+            assert math.isfinite(tw.omega) and abs(tw.xi) <= 1.1  # spool overshoot 5 %
