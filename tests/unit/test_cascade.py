@@ -1,0 +1,89 @@
+"""The cascade: construction checks, bumpless start, per-tick attributes, no allocation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.config import ConfigError
+from pam_rt.control.cascade import STATE_VECTOR_LEN, Cascade
+from pam_rt.control.hinf import ControllerError
+from pam_rt.control.model_set import load_model_set
+from pam_rt.control.settings import ControlSettings
+from pam_rt.twin.params import load_plant
+
+PLANT = load_plant(REPO_ROOT / "calibration")
+MS = load_model_set(REPO_ROOT / "calibration" / "model_set.yaml")
+C250 = "config/controllers/paper_M8_250hz.yaml"
+
+
+@pytest.mark.parametrize("outer", ["hinf", "pid"])
+@pytest.mark.parametrize("ff", ["none", "nominal", "scheduled"])
+def test_builds_every_combination_and_starts_bumpless(outer, ff):
+    c = Cascade(PLANT, ControlSettings(outer=outer, feedforward=ff), 1e-3)
+    assert c.feedforward_mode == ff and c.outer_kind == outer
+    theta, p = 0.6, 1.05
+    c.reset(theta, p)
+    u = c.step(theta, 0.0, 0.0, theta, p)
+    assert c.p_demand == pytest.approx(p, abs=1e-9)
+    assert c.u_valve == u
+    assert u == pytest.approx(c.inner.hold_volts(p, theta), abs=0.02)
+    assert not c.saturated
+    assert math.isfinite(c.omega_est) and math.isfinite(c.p_demand_dot)
+
+
+def test_wrong_rate_is_refused_before_anything_runs():
+    with pytest.raises(ControllerError, match="sample_time_s"):
+        Cascade(PLANT, ControlSettings(), 1.0 / 250.0)
+    Cascade(PLANT, ControlSettings(controller=C250), 1.0 / 250.0)
+
+
+def test_feedforward_the_model_set_cannot_support():
+    bare = dataclasses.replace(MS, static_map=None)
+    with pytest.raises(ControllerError, match="static pressure-angle map"):
+        Cascade(PLANT, ControlSettings(feedforward="scheduled"), 1e-3, model_set=bare)
+    with pytest.raises(ControllerError) as ei:
+        Cascade(PLANT, ControlSettings(feedforward="scheduled", model_set="nope.yaml"), 1e-3)
+    assert "nope.yaml" in str(ei.value) and "file not found" in str(ei.value)
+    with pytest.raises(ConfigError, match="file not found"):
+        Cascade(PLANT, ControlSettings(controller="config/controllers/none.yaml"), 1e-3)
+
+
+def test_demand_is_clamped_and_flagged():
+    s = ControlSettings(pressure_max_bar=1.5)
+    c = Cascade(PLANT, s, 1e-3)
+    c.reset(0.3, 0.6)
+    for _ in range(3000):
+        c.step(1.4, 0.0, 0.0, 0.3, 0.6)  # the arm is "blocked" far below the target
+    assert c.saturated and c.p_demand == 1.5
+    assert c.p_demand_dot == 0.0
+    assert c.u_valve > 5.5  # the inner loop fills towards 1.5 bar from 0.6 bar
+
+
+def test_state_vector_and_no_allocation_per_tick():
+    import tracemalloc
+
+    c = Cascade(PLANT, ControlSettings(feedforward="scheduled"), 1e-3)
+    c.reset(0.5, 0.9)
+    out = np.zeros(STATE_VECTOR_LEN)
+    n = c.state_vector(out)
+    assert n == 6  # Ks (3) + W1 + velocity filter (2)
+    assert np.all(np.isnan(out[n:]))
+    assert out[4] == pytest.approx(0.5)  # filter angle state
+    pid = Cascade(PLANT, ControlSettings(outer="pid"), 1e-3)
+    pid.reset(0.5, 0.9)
+    assert pid.state_vector(out) == 4
+    for k in range(200):
+        c.step(0.5, 0.0, 0.0, 0.5 + 1e-4 * k, 0.9)
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    for k in range(5000):
+        c.step(0.5 + 1e-5 * k, 0.01, 0.0, 0.5, 0.9 + 1e-5 * k)
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
+    assert grown < 4096

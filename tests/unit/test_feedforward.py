@@ -1,0 +1,72 @@
+"""Feedforward: nominal model inverse, scheduled static map + local model, its derivative."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.control.feedforward import (
+    NominalFeedforward,
+    ScheduledFeedforward,
+    make_feedforward,
+    midrange,
+)
+from pam_rt.control.hinf import ControllerError
+from pam_rt.control.model_set import load_model_set
+
+MS = load_model_set(REPO_ROOT / "calibration" / "model_set.yaml")
+
+
+def test_nominal_is_the_model_inverse():
+    ff = NominalFeedforward(0.003, 0.045, 2.5)
+    assert ff.eval(0.8, 0.5, -2.0) == pytest.approx(0.003 * -2.0 + 0.045 * 0.5 + 2.5 * 0.8)
+    assert ff.u_ff_dot == pytest.approx(0.045 * -2.0 + 2.5 * 0.5)
+    j, c, k = midrange(MS)
+    assert (j, c, k) == pytest.approx((0.00295, 0.04445, 2.56375))
+    assert make_feedforward("nominal", model_set=MS).k == pytest.approx(2.56375)
+    assert make_feedforward("none").eval(1.0, 1.0, 1.0) == 0.0
+
+
+def test_scheduled_passes_through_the_static_map_and_interpolates_the_models():
+    ff = ScheduledFeedforward(MS)
+    sm = MS.static_map
+    for th, p in zip(sm.theta, sm.p_bar, strict=True):
+        assert ff.eval(th, 0.0, 0.0) == pytest.approx(p, abs=1e-12)
+    # Monotone map -> monotone feedforward at rest (PCHIP does not overshoot).
+    ths = np.linspace(0.0, 1.6, 400)
+    ps = np.array([ff.static(t)[0] for t in ths])
+    assert np.all(np.diff(ps) >= -1e-12)
+    # At a model's range centre the local j, c are that model's.
+    m = MS.models[4]
+    mid = 0.5 * (m.theta[0] + m.theta[1])
+    assert ff.local(mid) == pytest.approx((m.j, m.c))
+    ps_mid = ff.static(mid)[0]
+    assert ff.eval(mid, 0.4, 3.0) == pytest.approx(ps_mid + m.j * 3.0 + m.c * 0.4)
+
+
+def test_scheduled_derivative_matches_the_trajectory_chain_rule():
+    ff = ScheduledFeedforward(MS)
+    # r(t) = 0.7 + 0.3 sin t: d/dt p_ff = p_static'(r) r' + c(r) r'' (+ the r''' and
+    # dj/dr, dc/dr terms that the docstring leaves out: small).
+    t = np.linspace(0.0, 6.0, 6001)
+    r, rd, rdd = 0.7 + 0.3 * np.sin(t), 0.3 * np.cos(t), -0.3 * np.sin(t)
+    p = np.empty_like(t)
+    pdot = np.empty_like(t)
+    for i in range(t.size):
+        p[i] = ff.eval(r[i], rd[i], rdd[i])
+        pdot[i] = ff.u_ff_dot
+    num = np.gradient(p, t)
+    assert np.max(np.abs(num - pdot)) < 0.02 * np.max(np.abs(num))
+
+
+def test_scheduled_without_static_map_is_a_clear_error():
+    bare = dataclasses.replace(MS, static_map=None)
+    with pytest.raises(ControllerError, match="static pressure-angle map"):
+        make_feedforward("scheduled", model_set=bare, source="ms.yaml")
+    with pytest.raises(ControllerError, match="needs a model set"):
+        make_feedforward("scheduled")
+    with pytest.raises(ControllerError, match="unknown feedforward"):
+        make_feedforward("magic", model_set=MS)

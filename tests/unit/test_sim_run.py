@@ -1,0 +1,111 @@
+"""The paper's experiment on the twin (lockstep) and ``pam-rt sim-run``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from pam_rt import REPO_ROOT
+from pam_rt.cli import main
+from pam_rt.control.settings import ControlSettings
+from pam_rt.control.simrun import parse_perturb, run_sim
+from pam_rt.control.trajectory import load_trajectory
+from pam_rt.twin.params import load_plant
+
+PAPER = str(REPO_ROOT / "config" / "trajectories" / "paper.yaml")
+SHORT = str(REPO_ROOT / "config" / "trajectories" / "short.yaml")
+PLANT = load_plant(REPO_ROOT / "calibration")
+
+
+@pytest.mark.parametrize(
+    ("rate", "controller"),
+    [(1000.0, "paper_M8_1000hz.yaml"), (250.0, "paper_M8_250hz.yaml")],
+)
+def test_paper_controller_holds_every_steady_state_within_2_percent(rate, controller):
+    """The paper's own claim on hardware (Fig. 15): the 1-DOF design, no feedforward."""
+    s = ControlSettings(controller=f"config/controllers/{controller}", feedforward="none")
+    res = run_sim(load_trajectory(PAPER, s), PLANT, s, rate, seed=1)
+    m = res.metrics()
+    assert len(m["steady_state_rel_error"]) == 10
+    assert max(m["steady_state_rel_error"]) < 0.02, m["steady_state_rel_error"]
+    # Sanity of the transient figures (the paper: 0.46 rad climb, 0.25 rad descent).
+    assert 0.05 < m["max_abs_error_climb"] < 0.8
+    assert m["max_overshoot"] < 0.05
+    # The valve ended at its safe voltage (SimHal closed).
+    assert res.info["ticks"] == len(res.t)
+
+
+def test_cli_json_report(capsys):
+    rc = main(["sim-run", "--trajectory", SHORT, "--feedforward", "scheduled", "--json"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    for k in (
+        "steady_state_rel_error",
+        "max_abs_error_climb",
+        "max_abs_error_descent",
+        "max_velocity_error_accel",
+        "max_velocity_error_decel",
+        "max_overshoot",
+        "speed_factor",
+        "wall_s",
+    ):
+        assert k in d
+    assert len(d["steady_state_rel_error"]) == 3
+    assert d["speed_factor"] > 1.0
+    assert d["controller"].endswith("paper_M8_1000hz.yaml")
+    assert max(d["steady_state_rel_error"]) < 0.02
+
+
+def test_cli_human_table_and_plot(tmp_path, capsys):
+    png = tmp_path / "run.png"
+    rc = main(["sim-run", "--trajectory", SHORT, "--rate", "250", "--outer", "pid",
+               "--perturb", "force=1.2,friction=0.8,valve=1.2", "--plot", str(png)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "steady states" in out and "speed factor" in out and "perturb" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _bad_model_set_config(tmp_path):
+    ms = yaml.safe_load((REPO_ROOT / "calibration" / "model_set.yaml").read_text())
+    del ms["static_map"]
+    msp = tmp_path / "ms.yaml"
+    msp.write_text(yaml.safe_dump(ms))
+    cfg = yaml.safe_load((REPO_ROOT / "config" / "sim.yaml").read_text())
+    cfg["control"]["model_set"] = str(msp)
+    cfgp = tmp_path / "sim.yaml"
+    cfgp.write_text(yaml.safe_dump(cfg))
+    return cfgp
+
+
+def test_cli_load_errors_are_clear_and_nothing_runs(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nkind: steps\nstart: 0.1\ndwell_s: 1\ntransition_s: 1\n"
+                   "steps:\n  - angle: 0.5\n  - angle: 1.6\n")
+    cases = [
+        (["--trajectory", str(bad)], "steps[1].angle: angle 1.6 rad is outside the soft"),
+        (["--trajectory", SHORT, "--rate", "250", "--controller",
+          "config/controllers/paper_M8_1000hz.yaml"], "sample_time_s"),
+        (["--trajectory", SHORT, "--rate", "500"], "controller file not found"),
+        (["--trajectory", SHORT, "--perturb", "mass=2"], "--perturb item 'mass=2'"),
+        (["--trajectory", SHORT, "--feedforward", "scheduled", "--config",
+          str(_bad_model_set_config(tmp_path))], "static pressure-angle map"),
+    ]
+    for argv, words in cases:
+        rc = main(["sim-run", *argv, "--json"])
+        out = capsys.readouterr().out
+        assert rc == 1, argv
+        d = json.loads(out)
+        assert set(d) == {"error"}, argv  # one error line, no report
+        assert words in d["error"], (argv, d["error"])
+
+
+def test_parse_perturb():
+    p = parse_perturb("force=1.2, friction=0.8,valve=1.2")
+    assert (p.force_scale, p.friction_scale, p.valve_area_scale) == (1.2, 0.8, 1.2)
+    assert parse_perturb(None).force_scale == 1.0
+    for bad in ("force", "force=x", "force=-1", "valve=inf"):
+        with pytest.raises(ValueError):
+            parse_perturb(bad)
