@@ -1,0 +1,249 @@
+"""Control process: the tick in lockstep on SimHal, every way out ends at the safe voltage."""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.control.trajectory import Trajectory
+from pam_rt.hal.sim import DEVICE_LOST_CODE, SimHal, SimSettings
+from pam_rt.runtime.controlproc import EXIT_CRASH, EXIT_OK, run_lockstep
+from pam_rt.runtime.shm import AckCode, Cmd, ShmSet
+from pam_rt.runtime.supervisor import Fault, State
+from pam_rt.settings import load_settings
+from pam_rt.twin.params import load_plant
+
+SETTINGS = load_settings(REPO_ROOT / "config" / "sim.yaml")
+PLANT = load_plant(SETTINGS.calibration_dir)
+SAFE = PLANT.valve.safe_voltage_V
+
+
+@pytest.fixture
+def shm():
+    s = ShmSet.create(f"pamcp{os.getpid()}_{uuid.uuid4().hex[:6]}", 16384)
+    yield s
+    s.close()
+
+
+def sim_hal(theta0=0.0):
+    return SimHal(PLANT, SimSettings(clock="virtual", initial_angle_rad=theta0), 1e-3)
+
+
+def script(actions):
+    """on_tick callback running ``actions[tick](loop)``."""
+
+    def on_tick(loop):
+        fn = actions.get(loop.ex.tick)
+        if fn is not None:
+            fn(loop)
+
+    return on_tick
+
+
+def acks(shm):
+    return shm.mailbox.read_ack()
+
+
+def test_hold_a_pose_in_lockstep(shm):
+    hal = sim_hal()
+    seqs = {}
+    loop = run_lockstep(
+        SETTINGS, 4000, plant=PLANT, hal=hal, shm=shm,
+        on_tick=script({10: lambda lp: seqs.setdefault("hold", shm.mailbox.post(Cmd.HOLD, [0.5]))}),
+    )
+    assert loop.exit_code == EXIT_OK
+    assert acks(shm)[:2] == (seqs["hold"], AckCode.OK)
+    rec = shm.ring.drain()
+    assert len(rec) == 4000 and np.array_equal(rec["tick"], np.arange(4000))
+    assert shm.ring.overflows == 0
+    # IDLE at the safe voltage until the command, then HOLD, arriving at 0.5 rad
+    assert np.all(rec["state"][:11] == State.IDLE) and np.all(rec["u"][:11] == SAFE)
+    assert np.all(rec["state"][12:] == State.HOLD)
+    assert abs(rec["theta"][-500:].mean() - 0.5) < 0.02
+    assert np.all(np.isfinite(rec["x"][-1][:4]))
+    # time advances one period per tick
+    assert np.allclose(np.diff(rec["t"]), 1e-3)
+    assert hal.recent_writes(1) == [SAFE]  # closed at the end: safe last
+    st = shm.status.read()
+    assert st["state"] == State.HOLD and st["tick"] >= 3990 and st["pid"] == os.getpid()
+
+
+def test_trajectory_through_the_mailbox_then_hold(shm):
+    hal = sim_hal()
+    made = {}
+
+    def start(lp):
+        # as the manager does: built from the measured angle, posted, acked
+        made["traj"] = Trajectory.ramp(lp.theta, lp.theta + 0.25, 0.25)
+        shm.mailbox.post(Cmd.START, made["traj"].to_array())
+
+    loop = run_lockstep(SETTINGS, 6000, plant=PLANT, hal=hal, shm=shm,
+                        on_tick=script({5: lambda lp: shm.mailbox.post(Cmd.HOLD, [0.3]),
+                                        2500: start}))
+    traj = made["traj"]
+    rec = shm.ring.drain()
+    assert acks(shm)[1] == AckCode.OK
+    tracking = rec[rec["state"] == State.TRACKING]
+    assert len(tracking) == pytest.approx(traj.duration_s * 1000, abs=2)
+    # the reference is the trajectory, sampled on the loop's grid from the tick that took
+    # the command (the mailbox is read at the end of a tick: TRACKING starts with the next)
+    t0 = tracking["t"][0] - 1e-3
+    expect = [traj.sample(t - t0)[0] for t in tracking["t"]]
+    assert np.allclose(tracking["r"], expect, atol=1e-12)
+    # the joint follows it (the controller's quality is tested elsewhere)
+    assert np.abs(tracking["r"] - tracking["theta"]).max() < 0.2
+    assert rec["state"][-1] == State.HOLD
+    end = traj.sample(traj.duration_s)[0]
+    assert rec["r"][-1] == pytest.approx(end) and abs(rec["theta"][-1] - end) < 0.05
+    assert loop.sup.state == State.HOLD
+    st = shm.status.read()
+    assert st["traj_duration"] == pytest.approx(traj.duration_s)
+
+
+def test_bad_trajectory_payload_is_refused_and_changes_nothing(shm):
+    hal = sim_hal(theta0=0.3)
+    bad = Trajectory.ramp(0.3, 1.55, 0.8).to_array()  # above the soft limit
+
+    def post(lp):
+        shm.mailbox.post(Cmd.START, bad)
+
+    def garbage(lp):
+        shm.mailbox.post(Cmd.START, [1.0, 2.0, 3.0])
+
+    run_lockstep(SETTINGS, 40, plant=PLANT, hal=hal, shm=shm,
+                 on_tick=script({5: post, 20: garbage}))
+    rec = shm.ring.drain()
+    assert np.all(rec["state"] == State.IDLE)
+    assert acks(shm)[1] == AckCode.BAD_PAYLOAD
+
+
+@pytest.mark.parametrize(
+    "fault, kw, code",
+    [
+        ("open_wire_angle", {}, Fault.SENSOR_ANGLE),
+        ("open_wire_pressure", {"volts": 0.0}, Fault.SENSOR_PRESSURE),
+        ("read_error", {}, Fault.HAL),
+        ("write_error", {"count": 1}, Fault.HAL),
+    ],
+)
+def test_faults_mid_hold_latch_within_one_tick_and_end_safe(shm, fault, kw, code):
+    hal = sim_hal(theta0=0.4)
+    k_inject = 600
+
+    def inject(lp):
+        hal.inject(fault, **kw)
+
+    loop = run_lockstep(
+        SETTINGS, 700, plant=PLANT, hal=hal, shm=shm,
+        on_tick=script({3: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")]),
+                        k_inject: inject}),
+    )
+    rec = shm.ring.drain()
+    assert rec["state"][k_inject] == State.HOLD
+    # the very next tick (first one to see the fault) is already FAULT, at the safe voltage
+    assert rec["state"][k_inject + 1] == State.FAULT
+    assert rec["fault"][k_inject + 1] == code
+    assert np.all(rec["u"][k_inject + 1:] == SAFE)
+    assert loop.sup.fault_code == code
+    if code == Fault.HAL:
+        assert loop.sup.fault_hal_code == DEVICE_LOST_CODE
+        assert "-201003" in loop.sup.fault_reason
+    assert hal.recent_writes(1) == [SAFE]
+    st = shm.status.read()
+    assert st["state"] == State.FAULT and st["fault"] == code and st["fault_reason"]
+
+
+def test_reset_clears_a_fault_and_hold_resumes(shm):
+    hal = sim_hal(theta0=0.4)
+    run_lockstep(
+        SETTINGS, 400, plant=PLANT, hal=hal, shm=shm,
+        on_tick=script({
+            2: lambda lp: hal.inject("read_error", count=1),
+            10: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")]),  # refused in FAULT
+            20: lambda lp: shm.mailbox.post(Cmd.RESET),
+            30: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")]),
+        }),
+    )
+    rec = shm.ring.drain()
+    assert rec["state"][5] == State.FAULT and rec["state"][15] == State.FAULT
+    assert rec["state"][25] == State.IDLE and rec["state"][-1] == State.HOLD
+
+
+class ExplodingCascade:
+    """Stand-in cascade that fails on its 50th step."""
+
+    p_demand = omega_est = u_ff = 0.0
+    saturated = False
+
+    def __init__(self):
+        self.n = 0
+
+    def reset(self, theta, p):
+        pass
+
+    def step(self, r, rd, rdd, theta, p):
+        self.n += 1
+        if self.n == 50:
+            raise ZeroDivisionError("boom")
+        return 6.0
+
+    def state_vector(self, out):
+        out[:] = 0.0
+        return 8
+
+
+def test_controller_exception_is_a_fault_with_safe_output(shm):
+    hal = sim_hal(theta0=0.4)
+    loop = run_lockstep(
+        SETTINGS, 100, plant=PLANT, hal=hal, shm=shm, cascade=ExplodingCascade(),
+        on_tick=script({1: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")])}),
+    )
+    rec = shm.ring.drain()
+    assert loop.sup.fault_code == Fault.EXCEPTION and "boom" in loop.sup.fault_reason
+    k = int(np.argmax(rec["state"] == State.FAULT))
+    assert rec["u"][k - 1] == 6.0 and np.all(rec["u"][k:] == SAFE)
+    assert hal.recent_writes(1) == [SAFE]
+
+
+def test_shutdown_and_abort_commands(shm):
+    hal = sim_hal(theta0=0.4)
+    loop = run_lockstep(
+        SETTINGS, 10_000, plant=PLANT, hal=hal, shm=shm,
+        on_tick=script({
+            1: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")]),
+            100: lambda lp: shm.mailbox.post(Cmd.ABORT),
+            150: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")]),
+            200: lambda lp: shm.mailbox.post(Cmd.SHUTDOWN),
+        }),
+    )
+    rec = shm.ring.drain()
+    assert loop.exit_code == EXIT_OK and len(rec) == 202  # left the loop on SHUTDOWN
+    assert rec["state"][120] == State.IDLE and rec["u"][120] == SAFE
+    assert hal.recent_writes(1) == [SAFE]
+
+
+def test_unexpected_crash_in_the_loop_writes_safe_and_exits_2(shm, monkeypatch):
+    hal = sim_hal(theta0=0.4)
+    calls = {"n": 0}
+    real_poll = shm.mailbox.poll
+
+    def poll():
+        calls["n"] += 1
+        if calls["n"] == 300:
+            raise RuntimeError("shared memory gone")
+        return real_poll()
+
+    monkeypatch.setattr(shm.mailbox, "poll", poll)
+    loop = run_lockstep(
+        SETTINGS, 1000, plant=PLANT, hal=hal, shm=shm,
+        on_tick=script({1: lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")])}),
+    )
+    assert loop.exit_code == EXIT_CRASH
+    assert hal.recent_writes(1) == [SAFE]
+    assert hal.recent_writes(4)[0] != SAFE  # it was controlling before the crash
+    st = shm.status.read()
+    assert st["state"] == State.FAULT and "shared memory gone" in st["fault_reason"]
