@@ -1,0 +1,143 @@
+"""The control process's loop (``run_lockstep``: the real ControlLoop, Supervisor, Cascade,
+shared memory and mailbox) on the DAQmx backend over nidaqmx 1.7.0 with an autospec'd
+interpreter, configured by config/rig.yaml (250 Hz). The same fault scenarios as the
+SimHal tests where they need no plant physics: the transducer volts are whatever the
+fake interpreter returns.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+
+import numpy as np
+import pytest
+
+from pam_rt import REPO_ROOT
+from pam_rt.calibration import SensorCalibration
+from pam_rt.hal.daqmx import DaqmxHal
+from pam_rt.runtime.controlproc import EXIT_OK, run_lockstep
+from pam_rt.runtime.shm import AckCode, Cmd, ShmSet
+from pam_rt.runtime.supervisor import Fault, State
+from pam_rt.settings import load_settings
+from pam_rt.twin.params import load_plant
+from tests.hil_daqmx.fake_interpreter import FakeAi, daqmx_interpreter, fail_with
+
+SETTINGS = load_settings(REPO_ROOT / "config" / "rig.yaml")
+PLANT = load_plant(SETTINGS.calibration_dir)
+CAL = SensorCalibration.from_params(PLANT.sensors)
+SAFE = PLANT.valve.safe_voltage_V
+HEALTHY_V = (CAL.pressure_volts(1.5), CAL.angle_volts(0.6))
+K_HOLD, K_INJECT = 3, 40
+
+
+@pytest.fixture
+def shm():
+    s = ShmSet.create(f"pamdq{os.getpid()}_{uuid.uuid4().hex[:6]}", 4096)
+    yield s
+    s.close()
+
+
+def script(actions):
+    def on_tick(loop):
+        fn = actions.get(loop.ex.tick)
+        if fn is not None:
+            fn(loop)
+
+    return on_tick
+
+
+def hold(shm):
+    return lambda lp: shm.mailbox.post(Cmd.HOLD, [float("nan")])
+
+
+def driver_writes(interp) -> list[float]:
+    return [c.args[3] for c in interp.write_analog_scalar_f64.call_args_list]
+
+
+@pytest.mark.parametrize(
+    ("where", "code"),
+    [("read", -201003), ("read", -200045), ("write", -50405), ("write", -50808)],
+)
+def test_device_lost_mid_hold_is_a_latched_hal_fault_and_the_valve_goes_safe(shm, where, code):
+    ai = FakeAi(HEALTHY_V)
+    with daqmx_interpreter(ai) as interp:
+
+        def inject(lp):
+            if where == "read":
+                ai.fail_at[ai.reads] = code  # the next read fails ...
+            else:
+                # ... or every write from now on: the device is gone.
+                interp.write_analog_scalar_f64.side_effect = fail_with(code)
+
+        hal = DaqmxHal(SETTINGS.hal.daqmx, PLANT.valve)
+        loop = run_lockstep(
+            SETTINGS, 60, plant=PLANT, hal=hal, shm=shm,
+            on_tick=script({K_HOLD: hold(shm), K_INJECT: inject}),
+        )
+        rec = shm.ring.drain()
+        writes = driver_writes(interp)
+    assert loop.exit_code == EXIT_OK
+    assert rec["state"][K_INJECT] == State.HOLD
+    # The tick that meets the error is already FAULT at the safe voltage.
+    assert rec["state"][K_INJECT + 1] == State.FAULT
+    assert rec["fault"][K_INJECT + 1] == Fault.HAL
+    assert np.all(rec["u"][K_INJECT + 1:] == SAFE)
+    assert loop.sup.fault_code == Fault.HAL and loop.sup.fault_hal_code == code
+    assert str(code) in loop.sup.fault_reason
+    assert str(code) in shm.status.read()["fault_reason"]
+    # Closed loop before the fault (the cascade's commands reached the driver) ...
+    assert any(w != SAFE for w in writes)
+    # ... and after it only the safe voltage; closing wrote it last and cleared the tasks.
+    i_fault = max(i for i, w in enumerate(writes) if w != SAFE)
+    assert set(writes[i_fault + 1:]) == {SAFE} and writes[-1] == SAFE
+    assert interp.clear_task.call_count == 2
+    interp.reset_device.assert_not_called()
+
+
+def test_reset_through_the_mailbox_rebuilds_the_tasks_and_resumes(shm):
+    ai = FakeAi(HEALTHY_V)
+    seqs = {}
+
+    def lose(lp):
+        ai.fail_at[ai.reads] = -201003
+
+    def reset(lp):
+        seqs["reset"] = shm.mailbox.post(Cmd.RESET, [])
+
+    def ack(lp):
+        seqs["ack"] = shm.mailbox.read_ack()[:2]
+
+    with daqmx_interpreter(ai) as interp:
+        hal = DaqmxHal(SETTINGS.hal.daqmx, PLANT.valve)
+        loop = run_lockstep(
+            SETTINGS, 80, plant=PLANT, hal=hal, shm=shm,
+            on_tick=script({K_HOLD: hold(shm), 20: lose, 40: reset, 45: ack, 60: hold(shm)}),
+        )
+        rec = shm.ring.drain()
+        creates = interp.create_task.call_count
+    assert seqs["ack"] == (seqs["reset"], AckCode.OK)
+    assert creates == 4  # open + rebuild on reset: two tasks each
+    assert rec["state"][30] == State.FAULT and rec["state"][50] == State.IDLE
+    assert rec["state"][-1] == State.HOLD and loop.sup.fault_code == Fault.NONE
+    assert np.all(np.isfinite(rec["v_p"][45:]))  # reads resumed on the new task
+
+
+@pytest.mark.parametrize(
+    ("volts", "fault"),
+    [((0.0, HEALTHY_V[1]), Fault.SENSOR_PRESSURE), ((HEALTHY_V[0], 9.9), Fault.SENSOR_ANGLE)],
+)
+def test_open_wire_on_the_daqmx_inputs_faults_within_one_tick(shm, volts, fault):
+    ai = FakeAi(HEALTHY_V)
+
+    def wire(lp):
+        ai.volts = list(volts)
+
+    with daqmx_interpreter(ai) as interp:
+        hal = DaqmxHal(SETTINGS.hal.daqmx, PLANT.valve)
+        run_lockstep(SETTINGS, 50, plant=PLANT, hal=hal, shm=shm,
+                     on_tick=script({K_HOLD: hold(shm), K_INJECT: wire}))
+        rec = shm.ring.drain()
+        writes = driver_writes(interp)
+    assert rec["state"][K_INJECT + 1] == State.FAULT and rec["fault"][K_INJECT + 1] == fault
+    assert np.all(rec["u"][K_INJECT + 1:] == SAFE) and writes[-1] == SAFE
