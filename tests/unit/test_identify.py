@@ -1,0 +1,137 @@
+"""Model-set identification on the twin, through the HAL (virtual clock)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from pam_rt import REPO_ROOT
+from pam_rt.cli import main
+from pam_rt.control.model_set import load_model_set
+from pam_rt.design import lsdp
+from pam_rt.design.errors import DesignError
+from pam_rt.design.identify import (
+    IdentifyOptions,
+    fd_fit,
+    run_experiment,
+    svf_fit,
+    tone_signal,
+    tones_hz,
+)
+from pam_rt.design.model_set import uncertain_model
+from pam_rt.design.synth import synthesise
+from pam_rt.hal.sim import SimHal, SimSettings
+from pam_rt.twin.analysis import local_models
+from pam_rt.twin.params import load_plant
+
+CAL = REPO_ROOT / "calibration"
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ident") / "ms.yaml"
+    return out, _run_cli(["identify", "--out", str(out), "--seed", "3", "--json"])
+
+
+def _run_cli(argv):
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(argv)
+    return rc, json.loads(buf.getvalue())
+
+
+def test_recovers_the_twins_local_models(identified):
+    out, (rc, r) = identified
+    assert rc == 0, r
+    assert len(r["models"]) == 10
+    ref = local_models(load_plant(CAL), thetas=[m["theta_op"] for m in r["models"]])
+    for m, want in zip(r["models"], ref, strict=True):
+        for name in ("j", "c", "k"):
+            err = abs(m[name] / want[name] - 1.0)
+            assert err < 0.15, f"{name} at theta {m['theta_op']:.3f}: {m[name]} vs {want[name]}"
+        assert m["fit"] > 0.85
+    # Models belong to successive angle ranges that rise with pressure.
+    lo = [m["theta"][0] for m in r["models"]]
+    assert np.all(np.diff(lo) > 0)
+    assert r["models"][-1]["theta"][1] == pytest.approx(80 * math.pi / 180, abs=0.02)
+
+
+def test_written_set_loads_and_its_design_is_robust(identified):
+    out, (rc, r) = identified
+    ms = load_model_set(out)
+    assert len(ms.models) == 10 and ms.static_map is not None
+    assert np.all(np.diff(ms.static_map.p_bar) > 0)
+    # The static map matches the twin's steady pressure at mid angles (hysteresis averaged).
+    from pam_rt.twin.analysis import steady_pressure_bar
+
+    plant = load_plant(CAL)
+    for th, p in zip(ms.static_map.theta, ms.static_map.p_bar, strict=True):
+        if 0.3 < th < 1.3:
+            assert p == pytest.approx(steady_pressure_bar(plant, th), abs=0.08)
+    d = synthesise(uncertain_model(ms), lsdp.W1(8.0, 3.0, 0.0), 1000.0)
+    assert (d.corners_total, d.corners_stable) == (27, 27)
+
+
+def test_overwrite_needs_force_and_keeps_a_backup(tmp_path):
+    out = tmp_path / "ms.yaml"
+    out.write_text("old: content\n")
+    quick = ["--models", "2", "--duration", "2", "--out", str(out), "--json"]
+    rc, r = _run_cli(["identify", *quick])
+    assert rc == 1 and "--force" in r["error"]
+    assert out.read_text() == "old: content\n"
+    rc, r = _run_cli(["identify", *quick, "--force"])
+    assert rc == 0
+    backups = list(tmp_path.glob("ms.yaml.*.bak"))
+    assert len(backups) == 1 and backups[0].read_text() == "old: content\n"
+    assert len(load_model_set(out).models) == 2
+
+
+def _second_order_data(j, c, k, p0, T, n, noise, seed=0):
+    opts = IdentifyOptions(duration_s=n * T)
+    f = tones_hz(opts)
+    rng = np.random.default_rng(seed)
+    amps = 0.05 * np.exp(1j * rng.uniform(0, 2 * np.pi, len(f)))
+    t = np.arange(3 * n) * T
+    p = 1.0 + tone_signal(amps, f, t)[0]
+    sysd = signal.cont2discrete(([1.0], [j, c, k]), T, method="foh")
+    th = signal.dlsim((sysd[0].ravel(), sysd[1], T), p - p0)[1].ravel()
+    th = th + rng.normal(0, noise, th.size)
+    pm = p + rng.normal(0, 5 * noise, p.size)
+    return th[-n:], pm[-n:], f
+
+
+@pytest.mark.parametrize("method", ["fd", "svf"])
+def test_fits_recover_a_linear_plant_from_noisy_samples(method):
+    T, n = 1e-3, 8000
+    th, p, f = _second_order_data(0.0025, 0.04, 2.0, 0.1, T, n, noise=1e-3)
+    if method == "fd":
+        j, c, k, p0 = fd_fit(th, p, T, f)
+    else:
+        j, c, k, p0, vaf = svf_fit(th, p, T, 15.0)
+        assert vaf > 0.95
+    assert j == pytest.approx(0.0025, rel=0.05)
+    assert c == pytest.approx(0.04, rel=0.05)
+    assert k == pytest.approx(2.0, rel=0.02)
+    assert p0 == pytest.approx(0.1, abs=0.02)
+
+
+def test_abort_leaves_the_valve_safe():
+    plant = load_plant(CAL)
+    hal = SimHal(plant, SimSettings(), 1e-3)
+    with hal, pytest.raises(DesignError, match="aborted"):
+        run_experiment(hal, plant, 1e-3, IdentifyOptions(angle_abort_rad=0.3))
+    assert hal.last_written == plant.valve.safe_voltage_V
+    assert hal.twin.theta < 0.45
+
+
+def test_bad_options_are_refused(tmp_path):
+    rc, r = _run_cli(["identify", "--models", "1", "--out", str(tmp_path / "x.yaml"), "--json"])
+    assert rc == 1 and "--models" in r["error"]
+    assert not (tmp_path / "x.yaml").exists()
