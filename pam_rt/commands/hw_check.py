@@ -120,6 +120,7 @@ def hw_check(
         "round_trip": None,
         "configured_rate_hz": settings.loop.rate_hz,
         "recommended_rate_hz": None,
+        "configured_rate_ok": None,
         "margin_frac": daqmx.hw_check.margin_frac,
         "ok": False,
     }
