@@ -245,3 +245,23 @@ def test_rich_prompter_reads_numbers_defaults_and_confirmations():
     assert p.ask_float("angle, rad", default=-0.02) == -0.02  # Enter takes the default
     assert p.confirm("write?") is True
     assert "finite" in con.file.getvalue()
+
+
+def test_without_driver_the_command_fails_in_one_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from tests.unit.test_hw_check import _driver_installed
+
+    if _driver_installed():
+        pytest.skip("this machine has the NI-DAQmx driver")
+    out = tmp_path / "sensors.yaml"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pam_rt.cli", "calibrate", "sensors", "--out", str(out)],
+        capture_output=True, text=True, timeout=60, cwd=REPO_ROOT, stdin=subprocess.DEVNULL,
+        env=dict(os.environ, COLUMNS="80"),
+    )
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.splitlines()) == 1 and "NI-DAQmx driver not found" in proc.stderr
+    assert not out.exists()
