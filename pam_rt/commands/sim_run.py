@@ -154,6 +154,8 @@ def run(args) -> int:
         "duration_s": res.duration_s,
         "wall_s": res.wall_s,
         "speed_factor": res.speed_factor,
+        "cpu_s": res.info["cpu_s"],
+        "speed_factor_cpu": res.speed_factor_cpu,
         "saturated_ticks": res.info["saturated_ticks"],
         **{k: v for k, v in m.items() if k != "segments"},
         "segments": m["segments"],
@@ -199,7 +201,10 @@ def _render(d: dict) -> None:
     t.add_row("max overshoot", f"{_f(d['max_overshoot'], '.4f')} rad")
     t.add_row("pressure demand saturated", f"{d['saturated_ticks']} ticks")
     t.add_row("simulated / wall", f"{d['duration_s']:.1f} s / {d['wall_s']:.2f} s")
-    t.add_row("speed factor", f"{d['speed_factor']:.1f} x real time")
+    t.add_row(
+        "speed factor",
+        f"{d['speed_factor']:.1f} x real time ({d['speed_factor_cpu']:.1f} x per CPU s)",
+    )
     console.print(t)
     if d.get("plot"):
         console.print(f"plot: {d['plot']}")

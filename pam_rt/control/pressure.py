@@ -50,8 +50,11 @@ __all__ = [
 ]
 
 PA_PER_BAR = 1e5
-#: Points of the spool-position table used to invert the flow map (odd: xi = 0 is one).
+#: Points of the spool-position grid the flow-map table is built from (odd: xi = 0 is one).
 XI_TABLE_POINTS = 801
+#: Grid points whose areas a straight line through their neighbours reproduces within
+#: this fraction of the full area are dropped from the table.
+XI_TABLE_TOL = 1e-12
 #: Joint-angle table of the chamber volume and its angle derivative: range [rad] and
 #: points (0.5 mrad spacing: interpolation error far below the model's own).
 THETA_TABLE_RANGE_RAD = (-0.1, 1.7)
@@ -96,11 +99,26 @@ class PressureController:
         self._vol = [c[0] for c in chamber]
         self._dvdth = [c[1] for c in chamber]
         n = XI_TABLE_POINTS
-        self._xi = [-1.0 + 2.0 * i / (n - 1) for i in range(n)]
-        areas = [orifice_areas_m2(x, v.flow) for x in self._xi]
-        self._af = [a[0] for a in areas]
-        self._av = [a[1] for a in areas]
-        self._n = n
+        xs = [-1.0 + 2.0 * i / (n - 1) for i in range(n)]
+        areas = [orifice_areas_m2(x, v.flow) for x in xs]
+        # Keep only the corners of the area characteristic: where it is piecewise linear
+        # (the MPYE's underlap model) the interpolation stays exact and the bisection
+        # per tick shrinks to a few steps; curved stretches keep every grid point.
+        tol = XI_TABLE_TOL * v.flow.a_eff_max_mm2 * 1e-6
+        keep = [0]
+        for i in range(1, n - 1):
+            j = keep[-1]
+            w = (xs[i] - xs[j]) / (xs[i + 1] - xs[j])
+            for c in (0, 1):
+                lin = areas[j][c] + w * (areas[i + 1][c] - areas[j][c])
+                if abs(lin - areas[i][c]) > tol:
+                    keep.append(i)
+                    break
+        keep.append(n - 1)
+        self._xi = [xs[i] for i in keep]
+        self._af = [areas[i][0] for i in keep]
+        self._av = [areas[i][1] for i in keep]
+        self._n = len(keep)
         self.r_bar_s = 0.0
         self.mdot_kg_s = 0.0
         self.xi = 0.0

@@ -68,6 +68,12 @@ class SimRunResult:
         """Simulated seconds per wall-clock second."""
         return self.duration_s / self.wall_s if self.wall_s > 0.0 else math.inf
 
+    @property
+    def speed_factor_cpu(self) -> float:
+        """Simulated seconds per CPU second of this process (insensitive to other load)."""
+        cpu = self.info.get("cpu_s", 0.0)
+        return self.duration_s / cpu if cpu > 0.0 else math.inf
+
     def metrics(self) -> dict:
         return tracking_metrics(self.traj, self.t, self.r, self.rd, self.theta, self.omega)
 
@@ -154,6 +160,7 @@ def run_sim(
         pconv = cal.pressure_bar
         aconv = cal.angle_rad
         t0 = time.perf_counter()
+        c0 = time.process_time()
         for k in range(n):
             t = k * period
             r, rd, rdd = sample(t)
@@ -177,6 +184,7 @@ def run_sim(
             th_m = aconv(float(raw[AI_ANGLE]))
             p_m = pconv(float(raw[AI_PRESSURE]))
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
     info = {
         "outer": settings.outer,
         "feedforward": settings.feedforward,
@@ -189,6 +197,7 @@ def run_sim(
             "valve": sim.perturb.valve_area_scale,
         },
         "ticks": n,
+        "cpu_s": cpu,
         "saturated_ticks": int(np.count_nonzero(sat_a)),
     }
     return SimRunResult(
