@@ -455,6 +455,16 @@ class ControlLoop:
             return EXIT_CRASH
         finally:
             self._safe()
+            self._publish_final()
+
+    def _publish_final(self) -> None:
+        """Last status on the way out: the loop no longer controls (valve safe)."""
+        try:
+            if self.sup.state != State.FAULT:
+                self.sup.command_abort()
+            self._publish_status(self.ex.elapsed())
+        except Exception:  # noqa: BLE001 - best effort, the safe write came first
+            pass
 
 
 def run_lockstep(

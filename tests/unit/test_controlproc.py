@@ -69,7 +69,8 @@ def test_hold_a_pose_in_lockstep(shm):
     assert np.allclose(np.diff(rec["t"]), 1e-3)
     assert hal.recent_writes(1) == [SAFE]  # closed at the end: safe last
     st = shm.status.read()
-    assert st["state"] == State.HOLD and st["tick"] >= 3990 and st["pid"] == os.getpid()
+    assert st["tick"] >= 3990 and st["pid"] == os.getpid()
+    assert st["state"] == State.IDLE and st["u"] == SAFE  # the loop let go at the end
 
 
 def test_trajectory_through_the_mailbox_then_hold(shm):
@@ -99,7 +100,6 @@ def test_trajectory_through_the_mailbox_then_hold(shm):
     assert rec["state"][-1] == State.HOLD
     end = traj.sample(traj.duration_s)[0]
     assert rec["r"][-1] == pytest.approx(end) and abs(rec["theta"][-1] - end) < 0.05
-    assert loop.sup.state == State.HOLD
     st = shm.status.read()
     assert st["traj_duration"] == pytest.approx(traj.duration_s)
 
