@@ -28,12 +28,14 @@ def _driver_installed() -> bool:
         return False
 
 
-@pytest.mark.skipif(_driver_installed(), reason="this machine has the NI-DAQmx driver")
-@pytest.mark.parametrize("extra", [[], ["--json"]])
-def test_without_driver_one_clear_line_nonzero_exit_no_traceback(extra):
+NO_DRIVER = pytest.mark.skipif(_driver_installed(), reason="this machine has the NI-DAQmx driver")
+
+
+@NO_DRIVER
+def test_without_driver_one_clear_line_nonzero_exit_no_traceback():
     env = dict(os.environ, COLUMNS="80")  # long lines must not be wrapped onto two
     proc = subprocess.run(
-        [sys.executable, "-m", "pam_rt.cli", "hw-check", "--config", RIG, *extra],
+        [sys.executable, "-m", "pam_rt.cli", "hw-check", "--config", RIG],
         capture_output=True, text=True, timeout=60, cwd=REPO_ROOT, env=env,
     )
     assert proc.returncode != 0
@@ -42,8 +44,14 @@ def test_without_driver_one_clear_line_nonzero_exit_no_traceback(extra):
     assert "NI-DAQmx driver not found" in lines[0]
     assert "python -m nidaqmx installdriver" in lines[0]
     assert "Traceback" not in proc.stderr + proc.stdout
-    if extra:
-        assert "NI-DAQmx driver not found" in json.loads(proc.stdout)["error"]
+
+
+@NO_DRIVER
+def test_without_driver_json_carries_the_error(capsys):
+    assert main(["hw-check", "--config", RIG, "--json"]) == 2
+    cap = capsys.readouterr()
+    assert "NI-DAQmx driver not found" in json.loads(cap.out)["error"]
+    assert len(cap.err.strip().splitlines()) == 1
 
 
 def test_full_check_over_the_autospecd_api(capsys):
