@@ -116,6 +116,8 @@ class Supervisor:
         # reference generators
         self._traj = None
         self._traj_t0 = 0.0
+        self._traj_elapsed = 0.0
+        self._traj_duration = 0.0
         self._ramp_a = self._ramp_b = 0.0
         self._ramp_t0 = 0.0
         self._ramp_d = 0.0
@@ -156,11 +158,13 @@ class Supervisor:
 
     @property
     def traj_elapsed(self) -> float:
-        return self._t - self._traj_t0 if self.state == State.TRACKING else 0.0
+        """Time into the last trajectory, s (frozen when it ended or was left)."""
+        return self._traj_elapsed
 
     @property
     def traj_duration(self) -> float:
-        return float(self._traj.duration_s) if self._traj is not None else 0.0
+        """Duration of the last trajectory started, s (0 before any)."""
+        return self._traj_duration
 
     def clear_reset(self) -> None:
         self.reset_pending = False
@@ -251,6 +255,7 @@ class Supervisor:
             x = t - self._traj_t0
             self.r, self.rd, self.rdd = tr.sample(x)
             self.closed_loop = True
+            self._traj_elapsed = x if x < self._traj_duration else self._traj_duration
             if x >= tr.duration_s:
                 self.state = State.HOLD
                 self._set_ramp(t, self.r, self.r)
@@ -317,6 +322,8 @@ class Supervisor:
             self.reset_pending = True
         self._traj = traj
         self._traj_t0 = t
+        self._traj_elapsed = 0.0
+        self._traj_duration = float(traj.duration_s)
         self._vent_t0 = math.nan
         self.state = State.TRACKING
         self.closed_loop = True
