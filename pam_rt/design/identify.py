@@ -279,6 +279,8 @@ class _Runner:
                 delay = self._next - time.monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
+                elif delay < -self.T:  # late (set-up between stages): skip, never catch up
+                    self._next = time.monotonic()
             hal.read(buf)
             th = cal.angle_rad(float(buf[AI_ANGLE]))
             p = cal.pressure_bar(float(buf[AI_PRESSURE]))
@@ -302,6 +304,19 @@ class _Runner:
             if stop is not None and stop(th, p):
                 return i + 1
         return len(p_d)
+
+
+def _fit(o, T, freqs, map_th, map_p, lo, hi, th_rec, p_rec) -> LocalFit:
+    if o.method == "svf":
+        j, c, k, p0, vaf = svf_fit(th_rec, p_rec, T, o.svf_cutoff_hz)
+    else:
+        j, c, k, p0 = fd_fit(th_rec, p_rec, T, freqs)
+        vaf = simulated_vaf(th_rec, p_rec, T, j, c, k, p0)
+    th_range = (float(np.interp(lo, map_p, map_th)), float(np.interp(hi, map_p, map_th)))
+    if not th_range[0] < th_range[1]:
+        th_range = (float(th_rec.min()), float(th_rec.max()))
+    return LocalFit(j, c, k, p0, vaf, float(th_rec.mean()), float(p_rec.mean()), th_range,
+                    (lo, hi))
 
 
 def _static_map(up_p, up_th, dn_p, dn_th, p_top, n_points):
@@ -390,7 +405,7 @@ def run_experiment(
         theta = np.empty(n_set + n_rec)
         pres = np.empty(n_set + n_rec)
         p_prev = float(down[-1])
-        fits = []
+        records = []
         for i in range(o.n_models):
             lo, hi = i * width, (i + 1) * width
             p_op = 0.5 * (lo + hi)
@@ -405,32 +420,27 @@ def run_experiment(
                 if it == 0:  # fade in from the operating point
                     s, ds = s * fade, ds * fade + s * dfade
                 run.run(p_op + s, ds, theta, pres)
+                t_window = t0 + n_set * T  # demand time at the first recorded sample
                 t0 += t_exc[-1] + T
                 if it < o.shaping_passes:
                     # The pressure loop does not track the multisine exactly (and the
                     # muscle's volume change feeds back into it): correct each tone of
                     # the demand so the *pressure* gets the wanted amplitude and phase.
                     got = 2.0 * np.fft.rfft(pres[n_set:])[bins] / n_rec
+                    got = got * np.exp(-2j * np.pi * freqs * t_window)
                     ratio = want / np.where(np.abs(got) > 0, got, 1.0)
                     mag = np.clip(np.abs(ratio), 0.3, 3.0)
                     demand = demand * mag * np.exp(1j * np.angle(ratio))
             p_prev = p_op + float(s[-1])
-            th_rec, p_rec = theta[n_set:], pres[n_set:]
-            if o.method == "svf":
-                j, c, k, p0, vaf = svf_fit(th_rec, p_rec, T, o.svf_cutoff_hz)
-            else:
-                j, c, k, p0 = fd_fit(th_rec, p_rec, T, freqs)
-                vaf = simulated_vaf(th_rec, p_rec, T, j, c, k, p0)
-            th_range = (float(np.interp(lo, map_p, map_th)), float(np.interp(hi, map_p, map_th)))
-            if not th_range[0] < th_range[1]:
-                th_range = (float(th_rec.min()), float(th_rec.max()))
-            fits.append(LocalFit(j, c, k, p0, vaf, float(th_rec.mean()), float(p_rec.mean()),
-                                 th_range, (lo, hi)))
+            # Fit after the experiment: between stages the valve only holds its command.
+            records.append((lo, hi, theta[n_set:].copy(), pres[n_set:].copy()))
             say(f"model {i + 1}/{o.n_models}", (i + 1) / o.n_models)
         # -- back down gently, then safe
         n_end = int(round(1.0 / T))
         end = p_prev * (1 - np.arange(n_end) / n_end)
         run.run(end, np.full(n_end, -p_prev))
+        hal.write_safe()
+        fits = [_fit(o, T, freqs, map_th, map_p, *rec) for rec in records]
     except HalError:
         hal.write_safe()
         raise
