@@ -89,3 +89,12 @@ def test_bad_input_is_refused_and_writes_nothing(tmp_path, capsys, case, expect)
     assert not out.exists()
     assert not (tmp_path / "fig").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == (["ms.yaml"] if ms != MODEL_SET else [])
+
+
+def test_plot_writes_the_three_figures(tmp_path, capsys):
+    rc, r = synth(capsys, "--rate", "250", "--out", str(tmp_path / "k.yaml"),
+                  "--plot", str(tmp_path / "fig"))
+    assert rc == 0
+    names = sorted(p.name for p in (tmp_path / "fig").iterdir())
+    assert names == ["bode_shaped.png", "four_block.png", "step_corners.png"]
+    assert sorted(r["figures"]) == sorted(str(tmp_path / "fig" / n) for n in names)
