@@ -109,11 +109,13 @@ def hw_check(
 ) -> dict[str, Any]:
     """Run the whole check; returns the report (``report["ok"]``). Raises HalError."""
     from pam_rt.hal.daqmx import DaqmxHal
-    from pam_rt.hal.daqmx_inventory import check_layout, list_devices
+    from pam_rt.hal.daqmx_inventory import check_layout, driver_version, list_devices
 
+    version = driver_version()
     devices = list_devices()
     checks = check_layout(daqmx, devices)
     report: dict[str, Any] = {
+        "driver_version": version,
         "devices": [d.__dict__ for d in devices],
         "checks": [c.__dict__ for c in checks],
         "sensors": None,
@@ -196,7 +198,7 @@ def _mark(ok: bool) -> str:
 
 
 def _render(r: dict[str, Any]) -> None:
-    t = Table(title="NI-DAQmx devices")
+    t = Table(title=f"NI-DAQmx {r['driver_version']} devices")
     for col in ("name", "product type", "category", "chassis", "slot", "simulated"):
         t.add_column(col)
     for d in r["devices"]:

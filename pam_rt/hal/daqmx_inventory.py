@@ -15,7 +15,7 @@ from pam_rt.hal.base import HalError
 from pam_rt.hal.daqmx import _hal_error, route_daq_warnings
 from pam_rt.hal.daqmx_settings import DaqmxSettings, ModuleSettings
 
-__all__ = ["DeviceInfo", "Check", "list_devices", "check_layout"]
+__all__ = ["DeviceInfo", "Check", "list_devices", "check_layout", "driver_version"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +71,15 @@ def list_devices() -> list[DeviceInfo]:
         return out
     except (DaqError, DaqNotFoundError, DaqNotSupportedError) as exc:
         raise _hal_error(exc, "device listing") from exc
+
+
+def driver_version() -> str:
+    """Installed NI-DAQmx version ("major.minor.update"). Raises :class:`HalError`."""
+    try:
+        v = nidaqmx.system.System.local().driver_version
+        return f"{v.major_version}.{v.minor_version}.{v.update_version}"
+    except (DaqError, DaqNotFoundError, DaqNotSupportedError) as exc:
+        raise _hal_error(exc, "driver version query") from exc
 
 
 def _check_module(role: str, mod: ModuleSettings, chassis: str, by_name) -> list[Check]:

@@ -108,6 +108,7 @@ def fake_devices(interp: mock.Mock, devices: dict[str, tuple[str, str | None, in
     from nidaqmx.constants import ProductCategory
 
     interp.get_system_info_attribute_string.return_value = ", ".join(devices)
+    interp.get_system_info_attribute_uint32.return_value = 24  # driver version 24.24.24
 
     def string_attr(name, attr):
         ptype, chassis, _slot = devices[name]

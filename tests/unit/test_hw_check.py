@@ -61,6 +61,7 @@ def test_full_check_over_the_autospecd_api(capsys):
         rc = main(["hw-check", "--config", RIG, "--cycles", "50", "--json"])
     report = json.loads(capsys.readouterr().out)
     assert all(c["ok"] for c in report["checks"])
+    assert report["driver_version"] == "24.24.24"
     assert [d["name"] for d in report["devices"]] == ["cDAQ1", "cDAQ1Mod1", "cDAQ1Mod2"]
     assert report["sensors"]["pressure"]["value"] == pytest.approx(2.0)
     assert report["sensors"]["angle"]["value"] == pytest.approx(0.5)
@@ -124,8 +125,9 @@ def test_human_report_shows_tables_and_the_recommendation(capsys, monkeypatch):
         fake_devices(interp, RIG_DEVICES)
         rc = main(["hw-check", "--config", RIG, "--cycles", "20"])
     out = capsys.readouterr().out
-    for text in ("NI-DAQmx devices", "cDAQ-9178", "NI 9269", "NI 9205", "read+write round trip",
-                 "p99.9", "configured loop.rate_hz: 250 Hz", "bar", "rad"):
+    for text in ("NI-DAQmx 24.24.24 devices", "cDAQ-9178", "NI 9269", "NI 9205",
+                 "read+write round trip", "p99.9", "configured loop.rate_hz: 250 Hz", "bar",
+                 "rad"):
         assert text in out, text
     assert ("recommended loop rate" in out) or ("no candidate rate" in out)
     assert rc in (0, 1)
