@@ -14,6 +14,7 @@ from rich.console import Console
 
 from pam_rt import REPO_ROOT
 from pam_rt.config import ConfigError
+from pam_rt.hal.base import HalError
 
 #: Console for humans (tables, live views); errors go to stderr.
 console = Console()
@@ -68,7 +69,7 @@ def run_command(args: argparse.Namespace) -> int:
     except CommandError as exc:
         _fail(args, str(exc))
         return exc.code
-    except ConfigError as exc:
+    except (ConfigError, HalError) as exc:
         _fail(args, str(exc))
         return 1
     except KeyboardInterrupt:
