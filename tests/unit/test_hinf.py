@@ -147,9 +147,11 @@ def test_schema_errors_unknown_feedback_nonfinite_shapes(tmp_path):
         load_hinf(_write(tmp_path, shape), 1e-3, 0.0, 4.0)
 
 
-def test_unsaturated_response_equals_w1_ks_in_continuous_time():
-    """u(t) for an error step equals the continuous W1 Ks response (Tustin + Euler error)."""
-    cf = load_controller_file(CTRL_1K)
+@pytest.mark.parametrize("w1_pole", [None, 0.5])
+def test_unsaturated_response_equals_w1_ks_in_continuous_time(w1_pole):
+    """u(t) for an error step equals the continuous W1 Ks response (Tustin + Euler error);
+    for the shipped integrator design and for a W1 with a pole at -0.5 rad/s."""
+    cf = load_controller_file(CTRL_1K) if w1_pole is None else lsdp_controller(1e-3, A=w1_pole)[0]
     T = 1e-3
     h = HinfController(cf, T, -1e9, 1e9)
     h.reset(0.0, 0.0, 0.0)
