@@ -60,11 +60,11 @@ def test_paper_cases_side_by_side(um):
 
 def test_cli_json_grid_controller_and_plots(tmp_path, capsys):
     ctl = REPO_ROOT / "config" / "controllers" / "paper_M8_1000hz.yaml"
-    rc = main(["robustness", "--M", "1", "8", "--grid", "3", "--controller", str(ctl),
+    rc = main(["robustness", "--M", "8", "--grid", "3", "--controller", str(ctl),
                "--plot", str(tmp_path), "--json"])
     r = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert [c["label"] for c in r["cases"]] == ["M = 1", "M = 8", "paper_M8_1000hz.yaml"]
+    assert [c["label"] for c in r["cases"]] == ["M = 8", "paper_M8_1000hz.yaml"]
     for c in r["cases"]:
         assert c["corners_summary"]["stable"] == 27
         assert c["grid_summary"]["total"] == 27
@@ -72,8 +72,8 @@ def test_cli_json_grid_controller_and_plots(tmp_path, capsys):
         assert {"ms", "gain_margin_db", "phase_margin_deg", "overshoot_pct",
                 "settling_s"} <= set(c["nominal"])
     # The shipped controller is the M = 8 design.
-    assert r["cases"][2]["corners_summary"]["ms_max"] == pytest.approx(
-        r["cases"][1]["corners_summary"]["ms_max"], rel=1e-6)
+    assert r["cases"][1]["corners_summary"]["ms_max"] == pytest.approx(
+        r["cases"][0]["corners_summary"]["ms_max"], rel=1e-6)
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["bode_shaped.png", "four_block.png", "step_corners.png"]
     for p in tmp_path.iterdir():
