@@ -39,7 +39,7 @@ from pam_rt.calibration import SensorCalibration
 from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError, HalFault
 from pam_rt.runtime.loop import FixedRateExecutor, MonotonicClock, TimingStats, VirtualClock
 from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt
-from pam_rt.runtime.shm import ST, TLM, AckCode, Cmd, ShmSet
+from pam_rt.runtime.shm import HIST_PHASES, ST, TLM, AckCode, Cmd, ShmSet
 from pam_rt.runtime.supervisor import Fault, State, Supervisor
 from pam_rt.settings import Settings, load_settings
 from pam_rt.twin.params import PlantParams, load_plant
@@ -134,7 +134,11 @@ class ControlLoop:
             settings.safety, settings.loop, sens.pressure.plausible_V, sens.angle.plausible_V
         )
         ls = settings.loop
-        self.stats = TimingStats(ls.hist_bin_us, ls.hist_bins)
+        sb = shm.status
+        # count straight into the status block's histograms (readers do the percentiles)
+        self.stats = TimingStats(
+            sb.hist_bin_us, sb.hist_bins, tuple(sb.hist(ph) for ph in HIST_PHASES)
+        )
         self.ex = FixedRateExecutor(
             self.period, self.clock, spin_s=ls.spin_us * 1e-6, stats=self.stats
         )
@@ -160,7 +164,6 @@ class ControlLoop:
         self._tlm_i = shm.ring.i8
         self._st_f = shm.status.f8
         self._st_i = shm.status.i8
-        self._phase_i = 0
         self._status_tick = 0
         self._ring_high = (shm.ring.capacity * 3) // 4
 
@@ -250,9 +253,6 @@ class ControlLoop:
             self._status_tick += 1
             if self._status_tick >= self.status_every:
                 self._status_tick = 0
-                # percentiles of one phase per refresh: spreads the cost over ticks
-                self.stats.phases[self._phase_i].update_percentiles()
-                self._phase_i = (self._phase_i + 1) % 3
                 self._publish_status(t)
         ex.done()
         if self.pace:
@@ -313,24 +313,13 @@ class ControlLoop:
         i[ST["tick"]] = self.ex.tick
         f[ST["t"]] = t
         f[ST["wall_updated"]] = self._wall0 + (time.monotonic() - self._mono0)
-        ph = st.period
-        f[ST["period_last"]] = ph.last
-        f[ST["period_max"]] = ph.max
-        f[ST["period_p50"]] = ph.p50
-        f[ST["period_p99"]] = ph.p99
-        f[ST["period_p999"]] = ph.p999
-        ph = st.lateness
-        f[ST["lateness_last"]] = ph.last
-        f[ST["lateness_max"]] = ph.max
-        f[ST["lateness_p50"]] = ph.p50
-        f[ST["lateness_p99"]] = ph.p99
-        f[ST["lateness_p999"]] = ph.p999
-        ph = st.exec
-        f[ST["exec_last"]] = ph.last
-        f[ST["exec_max"]] = ph.max
-        f[ST["exec_p50"]] = ph.p50
-        f[ST["exec_p99"]] = ph.p99
-        f[ST["exec_p999"]] = ph.p999
+        # percentiles: StatusBlock.read computes them from the shared histograms
+        f[ST["period_last"]] = st.period.last
+        f[ST["period_max"]] = st.period.max
+        f[ST["lateness_last"]] = st.lateness.last
+        f[ST["lateness_max"]] = st.lateness.max
+        f[ST["exec_last"]] = st.exec.last
+        f[ST["exec_max"]] = st.exec.max
         i[ST["overruns"]] = st.overruns
         i[ST["overruns_consecutive"]] = st.consecutive_overruns
         i[ST["missed_slots"]] = st.missed_slots
@@ -496,7 +485,8 @@ def run_lockstep(
     own_shm = shm is None
     if own_shm:
         shm = ShmSet.create(f"pamls_{os.getpid()}_{uuid.uuid4().hex[:8]}",
-                            settings.loop.ring_capacity)
+                            settings.loop.ring_capacity, hist_bins=settings.loop.hist_bins,
+                            hist_bin_us=settings.loop.hist_bin_us)
     try:
         if not hal.is_open:
             hal.open()

@@ -21,8 +21,9 @@ Timing (all in microseconds, like LinuxCNC's thread parameters ``time``/``tmax``
 - *exec*: time from wake-up to ``done()``.
 
 Each phase keeps last, max (resettable), count and a preallocated histogram from which
-p50/p99/p99.9 are computed on demand (:meth:`PhaseStats.update_percentiles`, allocation
-free; the control process spreads these updates over several ticks).
+p50/p99/p99.9 are computed on demand (:meth:`PhaseStats.update_percentiles`). The control
+process counts into the status block's shared histograms and never sums them itself:
+readers of the status compute the percentiles (summing 5000 bins costs more than a tick).
 
 An *overrun* is a tick that missed a deadline: it finished after the next deadline, or
 it woke up a whole period late (slots were skipped). ``consecutive_overruns`` feeds the
@@ -91,12 +92,34 @@ class VirtualClock:
             self.t = deadline_s
 
 
+def hist_quantile(hist: np.ndarray, bin_us: float, max_us: float, q: float) -> float:
+    """Quantile ``q`` of a timing histogram (bins ``bin_us`` wide, last bin = overflow).
+
+    The upper edge of the bin holding the rank, capped at ``max_us``; ``max_us`` when
+    the rank falls in the overflow bin. Not for the tick: it sums the whole histogram.
+    """
+    cum = np.cumsum(hist)
+    n = int(cum[-1]) if cum.size else 0
+    if n <= 0:
+        return 0.0
+    rank = max(1, math.ceil(q * n))
+    i = int(cum.searchsorted(rank))
+    if i >= len(hist) - 1:
+        return float(max_us)
+    edge = (i + 1) * bin_us
+    return edge if edge < max_us else float(max_us)
+
+
 class PhaseStats:
     """Statistics of one timing phase, in microseconds; allocation-free per sample.
 
     ``hist_bin_us`` wide bins, ``hist_bins`` of them; larger values land in the last bin
     (their exact maximum is still kept in ``max``). Percentiles are the upper edge of the
     bin holding the requested rank, capped at ``max``: resolution is one bin.
+
+    ``buffer``: an int64 array of ``hist_bins`` to count into (the status block's shared
+    histograms, so that *readers* compute percentiles and the loop never sums a
+    histogram while it runs).
     """
 
     __slots__ = (
@@ -111,19 +134,32 @@ class PhaseStats:
         "_inv_bin",
         "_nbins",
         "_hist",
-        "_cum",
     )
 
-    def __init__(self, name: str, hist_bin_us: float = 1.0, hist_bins: int = 5000):
+    def __init__(
+        self,
+        name: str,
+        hist_bin_us: float = 1.0,
+        hist_bins: int = 5000,
+        buffer: np.ndarray | None = None,
+    ):
         if hist_bin_us <= 0 or hist_bins < 2:
             raise ValueError("hist_bin_us must be > 0 and hist_bins >= 2")
         self.name = name
         self._bin = float(hist_bin_us)
         self._inv_bin = 1.0 / self._bin
         self._nbins = int(hist_bins)
-        self._hist = np.zeros(self._nbins, np.int64)
-        self._cum = np.zeros(self._nbins, np.int64)
+        if buffer is not None:
+            if buffer.dtype != np.int64 or buffer.shape != (self._nbins,):
+                raise ValueError(f"histogram buffer must be int64[{self._nbins}]")
+            self._hist = buffer
+        else:
+            self._hist = np.zeros(self._nbins, np.int64)
         self.reset()
+
+    @property
+    def hist_bin_us(self) -> float:
+        return self._bin
 
     def reset(self) -> None:
         """Forget everything (histogram, max, count)."""
@@ -148,30 +184,16 @@ class PhaseStats:
         self._hist[i] += 1
         self.count += 1
 
-    def _quantile_from_cum(self, q: float) -> float:
-        n = self.count
-        if n <= 0:
-            return 0.0
-        rank = math.ceil(q * n)
-        if rank < 1:
-            rank = 1
-        i = int(self._cum.searchsorted(rank))
-        if i >= self._nbins - 1:
-            return self.max  # the overflow bin: only the exact max is known
-        edge = (i + 1) * self._bin
-        return edge if edge < self.max else self.max
-
     def update_percentiles(self) -> None:
-        """Recompute ``p50``, ``p99``, ``p999`` from the histogram (no allocation)."""
-        np.cumsum(self._hist, out=self._cum)
-        self.p50 = self._quantile_from_cum(0.50)
-        self.p99 = self._quantile_from_cum(0.99)
-        self.p999 = self._quantile_from_cum(0.999)
+        """Recompute ``p50``, ``p99``, ``p999`` (sums the histogram: not per tick)."""
+        h, b, m = self._hist, self._bin, self.max
+        self.p50 = hist_quantile(h, b, m, 0.50)
+        self.p99 = hist_quantile(h, b, m, 0.99)
+        self.p999 = hist_quantile(h, b, m, 0.999)
 
     def quantile(self, q: float) -> float:
-        """Any quantile (0 < q <= 1), us. Not for the tick (it sums the histogram)."""
-        np.cumsum(self._hist, out=self._cum)
-        return self._quantile_from_cum(q)
+        """Any quantile (0 < q <= 1), us."""
+        return hist_quantile(self._hist, self._bin, self.max, q)
 
     def histogram(self) -> tuple[np.ndarray, np.ndarray]:
         """(bin upper edges in us, counts) of the non-empty range; a copy."""
@@ -199,10 +221,12 @@ class TimingStats:
 
     PHASES = ("period", "lateness", "exec")
 
-    def __init__(self, hist_bin_us: float = 1.0, hist_bins: int = 5000):
-        self.period = PhaseStats("period", hist_bin_us, hist_bins)
-        self.lateness = PhaseStats("lateness", hist_bin_us, hist_bins)
-        self.exec = PhaseStats("exec", hist_bin_us, hist_bins)
+    def __init__(self, hist_bin_us: float = 1.0, hist_bins: int = 5000, buffers=None):
+        """``buffers``: optional three int64[hist_bins] arrays (period, lateness, exec)."""
+        b = buffers if buffers is not None else (None, None, None)
+        self.period = PhaseStats("period", hist_bin_us, hist_bins, b[0])
+        self.lateness = PhaseStats("lateness", hist_bin_us, hist_bins, b[1])
+        self.exec = PhaseStats("exec", hist_bin_us, hist_bins, b[2])
         self.phases = (self.period, self.lateness, self.exec)
         self.overruns = 0
         self.consecutive_overruns = 0

@@ -52,6 +52,7 @@ __all__ = [
     "TelemetryRing",
     "Mailbox",
     "StatusBlock",
+    "HIST_PHASES",
     "ShmSet",
     "segment_names",
 ]
@@ -138,7 +139,9 @@ STATUS_DTYPE = np.dtype(
     ]
 )
 
-#: Status field -> index into float64/int64 views (numeric fields only).
+#: Status field -> index into float64/int64 views (numeric fields only). The
+#: ``*_p50/_p99/_p999`` fields are filled by :meth:`StatusBlock.read` from the shared
+#: histograms, not by the loop.
 ST = {
     name: STATUS_DTYPE.fields[name][1] // 8
     for name in STATUS_DTYPE.names
@@ -563,8 +566,11 @@ class Mailbox(_Base):
 
 # --------------------------------------------------------------------------- status
 
-_ST_MAGIC = 0x50414D5354530001
-_S_HDR_WORDS = 4  # magic, seqlock counter, record size, spare
+_ST_MAGIC = 0x50414D5354530002
+# header words: magic, seqlock counter, record size, hist bins, hist bin width (f8 bits)
+_S_HDR_WORDS = 8
+#: Phases whose histograms live in the status block, in this order.
+HIST_PHASES = ("period", "lateness", "exec")
 
 
 class StatusBlock(_Base):
@@ -573,6 +579,11 @@ class StatusBlock(_Base):
     Writer: set numeric fields through ``sb.f8[ST[name]]`` / ``sb.i8[ST[name]]`` (or
     ``set_text``) on the private staging record, then ``publish()``. Reader:
     ``read() -> dict`` (a consistent snapshot; text fields decoded to str).
+
+    The block also holds the loop's three timing histograms (``hist(phase)``: int64
+    arrays the loop counts into directly, bins ``hist_bin_us`` wide); ``read()``
+    computes the ``<phase>_p50/_p99/_p999`` percentiles and ``<phase>_count`` from them,
+    so the loop never has to.
     """
 
     def __init__(self, seg: _Segment):
@@ -580,9 +591,16 @@ class StatusBlock(_Base):
         self._hdr = np.ndarray((_S_HDR_WORDS,), np.int64, buffer=seg.buf)
         if int(self._hdr[0]) != _ST_MAGIC or int(self._hdr[2]) != STATUS_DTYPE.itemsize:
             raise ValueError(f"shared memory {seg.name!r} is not a status block of this layout")
+        self.hist_bins = int(self._hdr[3])
+        self.hist_bin_us = float(self._hdr[4:5].view(np.float64)[0])
         off = _S_HDR_WORDS * 8
         self._shared = np.ndarray((1,), STATUS_DTYPE, buffer=seg.buf, offset=off)
         self._shared_addr = seg.addr + off
+        hoff = off + STATUS_DTYPE.itemsize
+        hoff += (-hoff) % 8
+        self._hists = np.ndarray(
+            (len(HIST_PHASES), self.hist_bins), np.int64, buffer=seg.buf, offset=hoff
+        )
         self._stage = np.zeros(1, STATUS_DTYPE)
         self.f8 = self._stage.view(np.float64)
         self.i8 = self._stage.view(np.int64)
@@ -593,12 +611,17 @@ class StatusBlock(_Base):
         self._memmove = ctypes.memmove
 
     @classmethod
-    def create(cls, name: str) -> StatusBlock:
-        off = _S_HDR_WORDS * 8
-        seg = _Segment(name, off + STATUS_DTYPE.itemsize, create=True)
+    def create(cls, name: str, hist_bins: int = 5000, hist_bin_us: float = 1.0) -> StatusBlock:
+        if hist_bins < 2 or not hist_bin_us > 0:
+            raise ValueError("hist_bins must be >= 2 and hist_bin_us > 0")
+        off = _S_HDR_WORDS * 8 + STATUS_DTYPE.itemsize
+        off += (-off) % 8
+        seg = _Segment(name, off + len(HIST_PHASES) * hist_bins * 8, create=True)
         hdr = np.ndarray((_S_HDR_WORDS,), np.int64, buffer=seg.buf)
         hdr[:] = 0
         hdr[2] = STATUS_DTYPE.itemsize
+        hdr[3] = hist_bins
+        hdr[4:5].view(np.float64)[0] = hist_bin_us
         hdr[0] = _ST_MAGIC
         del hdr
         return cls(seg)
@@ -606,6 +629,10 @@ class StatusBlock(_Base):
     @classmethod
     def attach(cls, name: str, timeout_s: float = 0.0) -> StatusBlock:
         return cls(_wait_attach(name, timeout_s))
+
+    def hist(self, phase: str) -> np.ndarray:
+        """The shared int64 histogram of ``phase`` (period, lateness, exec)."""
+        return self._hists[HIST_PHASES.index(phase)]
 
     def set_text(self, field: str, text: str) -> None:
         """Set a text field of the staging record (fault_reason, rt_reasons). Not per tick."""
@@ -637,7 +664,20 @@ class StatusBlock(_Base):
                 return self._snap.copy()
         return None
 
-    def read(self) -> dict:
+    def percentiles(self, phase: str, max_us: float) -> dict:
+        """p50/p99/p999 and count of a phase from its shared histogram, us."""
+        from pam_rt.runtime.loop import hist_quantile
+
+        hist = self.hist(phase).copy()
+        b = self.hist_bin_us
+        return {
+            "p50": hist_quantile(hist, b, max_us, 0.50),
+            "p99": hist_quantile(hist, b, max_us, 0.99),
+            "p999": hist_quantile(hist, b, max_us, 0.999),
+            "count": int(hist.sum()),
+        }
+
+    def read(self, percentiles: bool = True) -> dict:
         """A consistent snapshot as a plain dict ({} if the writer never let go)."""
         rec = self.read_raw()
         if rec is None:
@@ -651,6 +691,10 @@ class StatusBlock(_Base):
                 out[name] = int(v)
             else:
                 out[name] = float(v)
+        if percentiles:
+            for ph in HIST_PHASES:
+                for k, v in self.percentiles(ph, out[f"{ph}_max"]).items():
+                    out[f"{ph}_{k}"] = v
         out["version"] = self.version
         return out
 
@@ -668,13 +712,21 @@ class ShmSet:
         self.prefix = prefix
 
     @classmethod
-    def create(cls, prefix: str, ring_capacity: int, payload_capacity: int = 16384) -> ShmSet:
+    def create(
+        cls,
+        prefix: str,
+        ring_capacity: int,
+        payload_capacity: int = 16384,
+        hist_bins: int = 5000,
+        hist_bin_us: float = 1.0,
+    ) -> ShmSet:
+        """Create the three segments (pass ``loop.hist_bins``/``loop.hist_bin_us``)."""
         names = segment_names(prefix)
         ring = TelemetryRing.create(names["ring"], ring_capacity)
         try:
             mbx = Mailbox.create(names["mailbox"], payload_capacity)
             try:
-                st = StatusBlock.create(names["status"])
+                st = StatusBlock.create(names["status"], hist_bins, hist_bin_us)
             except BaseException:
                 mbx.close()
                 raise

@@ -82,9 +82,9 @@ def test_trajectory_through_the_mailbox_then_hold(shm):
         made["traj"] = Trajectory.ramp(lp.theta, lp.theta + 0.25, 0.25)
         shm.mailbox.post(Cmd.START, made["traj"].to_array())
 
-    loop = run_lockstep(SETTINGS, 6000, plant=PLANT, hal=hal, shm=shm,
-                        on_tick=script({5: lambda lp: shm.mailbox.post(Cmd.HOLD, [0.3]),
-                                        2500: start}))
+    run_lockstep(SETTINGS, 6000, plant=PLANT, hal=hal, shm=shm,
+                 on_tick=script({5: lambda lp: shm.mailbox.post(Cmd.HOLD, [0.3]),
+                                 2500: start}))
     traj = made["traj"]
     rec = shm.ring.drain()
     assert acks(shm)[1] == AckCode.OK

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pam_rt.runtime.shm import (
+    HIST_PHASES,
     ST,
     TELEMETRY_DTYPE,
     TLM,
@@ -188,7 +189,7 @@ def test_status_seqlock_readers_never_see_a_torn_record(prefix):
     reads = 0
     last = 0
     while p.is_alive() or reads == 0:
-        snap = sb.read()
+        snap = sb.read(percentiles=False)
         if not snap or snap["tick"] == 0:
             continue
         k = snap["tick"]
@@ -219,3 +220,24 @@ def test_shmset_create_attach_and_unlink(prefix):
         ShmSet.attach(prefix)
     with pytest.raises(ValueError):
         segment_names("a/b")
+
+
+def test_status_percentiles_come_from_the_shared_histograms(prefix):
+    from pam_rt.runtime.loop import TimingStats
+
+    sb = StatusBlock.create(prefix + "_st", hist_bins=1000, hist_bin_us=0.5)
+    # the loop side counts straight into the shared histograms
+    ts = TimingStats(sb.hist_bin_us, sb.hist_bins, tuple(sb.hist(p) for p in HIST_PHASES))
+    x = np.random.default_rng(3).gamma(2.0, 10.0, 5000)
+    for v in x:
+        ts.exec.record(float(v))
+    sb.f8[ST["exec_max"]] = ts.exec.max
+    sb.publish()
+    reader = StatusBlock.attach(sb.name)
+    st = reader.read()
+    assert st["exec_count"] == 5000
+    assert abs(st["exec_p99"] - np.quantile(x, 0.99)) <= 0.6
+    assert abs(st["exec_p50"] - np.quantile(x, 0.5)) <= 0.6
+    assert st["lateness_count"] == 0 and st["lateness_p99"] == 0.0
+    reader.close()
+    sb.close()
