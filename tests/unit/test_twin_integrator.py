@@ -164,11 +164,18 @@ def test_any_voltage_sequence_stays_physical(volts, hold, dt, theta0):
     """Whatever the input (also out of 0..10 V) and period: finite, pressure between
     atmosphere and supply, angle within the stops' penetration."""
     tw = Twin(P, theta0=theta0)
-    tol = 1e-3
+    # Adiabatic expansion/compression while the muscle moves faster than the valve can
+    # refill/vent takes p a little below atmosphere or above supply (a few 0.01 bar
+    # on a stop impact, the fine reference agrees): physical, unlike an overshoot.
+    tol = 0.08
+    tol_vac = 0.1
     for u in volts:
         for _ in range(hold):
             tw.step(u, dt)
-            assert -tol <= tw.p_bar <= P.valve.supply_bar + tol
-            assert P.mechanism.stops.lower_rad - 0.1 < tw.theta
-            assert tw.theta < P.mechanism.stops.upper_rad + 0.1
+            assert -tol_vac <= tw.p_bar <= P.valve.supply_bar + tol
+            # The stops are springs (200 N m/rad, twin.md): a full-open fill from rest
+            # hits the upper one at ~44 rad/s and goes 0.25 rad in (a 10 us reference
+            # agrees to 1 mrad: that is the model, not the integrator).
+            assert P.mechanism.stops.lower_rad - 0.3 < tw.theta
+            assert tw.theta < P.mechanism.stops.upper_rad + 0.3
             assert math.isfinite(tw.omega) and abs(tw.xi) <= 1.1  # spool overshoot 5 %
