@@ -16,6 +16,11 @@ TWIN_MD_STATIC = {4.5: 0.0, 10: 0.26, 20: 0.64, 30: 0.91, 40: 1.12, 50: 1.29, 60
                   70: 1.58, 80: 1.72, 90: 1.86}
 
 
+#: Proportional pressure-loop gains [V/bar] and sweep frequencies [Hz] of the report.
+LOOP_KP_V_PER_BAR = (1.0, 2.0)
+LOOP_FREQS_HZ = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "twin",
@@ -64,7 +69,12 @@ def valve_figures(params) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pam_rt.twin.analysis import PAPER_TABLE3, local_models, static_map
+    from pam_rt.twin.analysis import (
+        PAPER_TABLE3,
+        local_models,
+        pressure_loop_bandwidth_hz,
+        static_map,
+    )
     from pam_rt.twin.params import load_plant
 
     params = load_plant(args.calibration)
@@ -74,11 +84,13 @@ def run(args: argparse.Namespace) -> int:
     for m, (pj, pc, pk) in zip(models, PAPER_TABLE3, strict=False):
         m["paper"] = {"j": pj, "c": pc, "k": pk}
     valve = valve_figures(params)
+    loops = [pressure_loop_bandwidth_hz(params, kp, LOOP_FREQS_HZ) for kp in LOOP_KP_V_PER_BAR]
     data = {
         "calibration": str(args.calibration),
         "static_map": smap,
         "local_models": models,
         "valve": valve,
+        "pressure_loop": loops,
     }
 
     def render() -> None:
@@ -118,6 +130,14 @@ def run(args: argparse.Namespace) -> int:
                   f"{valve['mid_leakage_l_min_at_2bar']:.1f}", "about 10")
         t.add_row("full opening, 0 -> 2 bar [ms]", f"{valve['fill_0_to_2bar_s'] * 1e3:.1f}",
                   "about 15")
+        console.print(t)
+        t = Table(title="Proportional pressure loop u = u_hold + kp (p_ref - p), sine sweep")
+        t.add_column("kp [V/bar]", justify="right")
+        t.add_column("-3 dB bandwidth [Hz]", justify="right")
+        t.add_column("twin.md / paper", justify="right")
+        for lp in loops:
+            t.add_row(f"{lp['kp_V_per_bar']:.1f}", f"{lp['bandwidth_hz']:.2f}",
+                      "2-4.5 / 3 (measured)")
         console.print(t)
 
     emit(args, data, render)

@@ -143,6 +143,66 @@ def identify_local_model(
     }
 
 
+def pressure_loop_gain_db(
+    params: PlantParams,
+    kp_V_per_bar: float,
+    f_hz: float,
+    amp_bar: float = 0.1,
+    theta0: float = 0.6,
+    u_hold_V: float = 4.93,
+    dt_s: float = 1e-3,
+    cycles: int = 4,
+) -> float:
+    """Closed-loop gain [dB] of p / p_ref for u = u_hold + kp (p_ref - p_measured).
+
+    Lockstep at ``dt_s`` through the pressure transducer model (lag, noise,
+    quantisation) and its calibration; p_ref = p0 + amp sin(2 pi f t) around the pressure
+    the loop settles at. The joint moves freely (its motion changes the volume, as on
+    the rig). Gain from the fundamental (lock-in over ``cycles`` periods after one).
+    """
+    from pam_rt.calibration import SensorCalibration
+
+    cal = SensorCalibration.from_params(params.sensors)
+    tw = Twin(params, theta0=theta0)
+    raw = np.zeros(2)
+    cmd = params.valve.command
+    n_pre = int(round(0.3 / dt_s))
+    n_set = int(round(1.0 / f_hz / dt_s))
+    n = int(round(cycles / f_hz / dt_s))
+    tw.sample_volts(raw)
+    p0 = tw.p_bar
+    s = c = 0.0
+    w = 2.0 * math.pi * f_hz
+    for i in range(n_pre + n_set + n):
+        t = (i - n_pre) * dt_s
+        r = p0 + (amp_bar * math.sin(w * t) if i >= n_pre else 0.0)
+        u = u_hold_V + kp_V_per_bar * (r - cal.pressure_bar(raw[0]))
+        tw.step(min(max(u, cmd.min_V), cmd.max_V), dt_s)
+        tw.sample_volts(raw)
+        if i >= n_pre + n_set:
+            y = cal.pressure_bar(raw[0]) - p0
+            s += y * math.sin(w * (t + dt_s))
+            c += y * math.cos(w * (t + dt_s))
+    return 20.0 * math.log10(2.0 * math.hypot(s, c) / n / amp_bar)
+
+
+def pressure_loop_bandwidth_hz(
+    params: PlantParams, kp_V_per_bar: float, freqs_hz=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+) -> dict:
+    """-3 dB bandwidth [Hz] of the proportional pressure loop (first crossing, log-linear
+    interpolation between the swept frequencies); NaN if the gain never drops below."""
+    gains = [pressure_loop_gain_db(params, kp_V_per_bar, f) for f in freqs_hz]
+    bw = float("nan")
+    for i in range(len(gains) - 1):
+        f0, g0, f1, g1 = freqs_hz[i], gains[i], freqs_hz[i + 1], gains[i + 1]
+        if g0 >= -3.0 > g1:
+            a = (-3.0 - g0) / (g1 - g0)
+            bw = math.exp(math.log(f0) + a * (math.log(f1) - math.log(f0)))
+            break
+    return {"kp_V_per_bar": kp_V_per_bar, "bandwidth_hz": bw,
+            "freqs_hz": list(freqs_hz), "gain_db": gains}
+
+
 def local_models(
     params: PlantParams,
     thetas=None,
@@ -162,4 +222,6 @@ __all__ = [
     "operating_points",
     "identify_local_model",
     "local_models",
+    "pressure_loop_gain_db",
+    "pressure_loop_bandwidth_hz",
 ]

@@ -30,6 +30,8 @@ def test_twin_json_report(capsys):
     assert {"theta", "j", "c", "k"} <= set(lm[0])
     assert lm[0]["paper"] == {"j": 0.0023, "c": 0.0423, "k": 3.7428}
     assert d["valve"]["nominal_flow_l_min"] == pytest.approx(350, rel=0.03)
+    assert [lp["kp_V_per_bar"] for lp in d["pressure_loop"]] == [1.0, 2.0]
+    assert all(1.5 < lp["bandwidth_hz"] < 5.0 for lp in d["pressure_loop"])
 
 
 def test_twin_human_report(capsys):

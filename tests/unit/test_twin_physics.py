@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
 from pam_rt import REPO_ROOT
-from pam_rt.hal.base import N_AI
-from pam_rt.twin.analysis import local_models, static_map, steady_pressure_bar
+from pam_rt.twin.analysis import (
+    local_models,
+    pressure_loop_bandwidth_hz,
+    static_map,
+    steady_pressure_bar,
+)
 from pam_rt.twin.params import load_plant
 from pam_rt.twin.plant import Perturb, Twin
 
@@ -137,44 +140,13 @@ def test_open_loop_is_close_to_an_integrator():
         assert 15.0 < r < 45.0  # twin.md: 24-34 bar/s per volt
 
 
-def _closed_loop_gain_db(kp: float, f_hz: float, amp_bar: float = 0.1) -> float:
-    from pam_rt.calibration import SensorCalibration
-    from pam_rt.hal.sim import SimHal, SimSettings
-
-    cal = SensorCalibration.from_params(P.sensors)
-    hal = SimHal(P, SimSettings(initial_angle_rad=0.6), DT)
-    raw = np.zeros(N_AI)
-    u_hold = 4.93
-    with hal:
-        hal.read(raw)
-        p0 = cal.pressure_bar(raw[0])
-        n_set = 300 + int(round(1.0 / f_hz / DT))
-        n = int(round(4.0 / f_hz / DT))
-        s = c = 0.0
-        for i in range(n_set + n):
-            t = i * DT
-            r = p0 + (amp_bar * math.sin(2 * math.pi * f_hz * (t - 0.3)) if i >= 300 else 0.0)
-            hal.write(u_hold + kp * (r - cal.pressure_bar(raw[0])))
-            hal.read(raw)
-            if i >= n_set:
-                y = cal.pressure_bar(raw[0]) - p0
-                ph = 2 * math.pi * f_hz * (t + DT - 0.3)
-                s += y * math.sin(ph)
-                c += y * math.cos(ph)
-    return 20 * math.log10(2 * math.hypot(s, c) / n / amp_bar)
-
-
 @pytest.mark.parametrize("kp", [1.0, 2.0])
 def test_proportional_pressure_loop_bandwidth(kp):
-    """The -3 dB point of p/p_ref lies between 1.5 and 5 Hz (the paper measured 3 Hz)."""
-    freqs = [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0]
-    gains = [_closed_loop_gain_db(kp, f) for f in freqs]
-    assert gains[0] > -1.0
-    below = [f for f, g in zip(freqs, gains, strict=True) if g < -3.0]
-    assert below, gains
-    bw = below[0]
-    assert 1.5 < bw <= 5.0, (bw, gains)
-    assert gains[freqs.index(1.5)] > -3.0
+    """The -3 dB point of p/p_ref lies between 1.5 and 5 Hz (the paper measured 3 Hz;
+    twin.md: 2-4.5 Hz). Measured: 2.0 Hz at 1 V/bar, 2.6 Hz at 2 V/bar."""
+    res = pressure_loop_bandwidth_hz(P, kp, (0.5, 1.0, 2.0, 3.0, 5.0))
+    assert res["gain_db"][0] > -1.0
+    assert 1.5 < res["bandwidth_hz"] < 5.0, res
 
 
 def test_perturb_scales_act():
