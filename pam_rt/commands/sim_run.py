@@ -19,6 +19,16 @@ from pam_rt.commands._common import (
     err_console,
 )
 
+#: Metrics reported per corner of a --corners run.
+CORNER_KEYS = (
+    "steady_state_rel_error",
+    "max_abs_error_climb",
+    "max_abs_error_descent",
+    "max_velocity_error_accel",
+    "max_velocity_error_decel",
+    "max_overshoot",
+)
+
 #: Default controller file for a rate (the design toolchain ships 1000 and 250 Hz).
 DEFAULT_CONTROLLER = "config/controllers/paper_M8_{rate}hz.yaml"
 
@@ -50,6 +60,15 @@ def register(sub) -> None:
         metavar="SPEC",
         help="twin deviations from calibration, e.g. force=1.2,friction=0.8,valve=1.2",
     )
+    p.add_argument(
+        "--corners",
+        type=float,
+        nargs="?",
+        const=0.2,
+        metavar="FRACTION",
+        help="also run the 8 corners of muscle force, friction and valve area scaled by "
+        "1 +- FRACTION (default 0.2) and report the worst case",
+    )
     p.add_argument("--initial-angle", type=float, metavar="RAD", help="joint start angle, rad")
     p.add_argument(
         "--config",
@@ -72,6 +91,7 @@ def run(args) -> int:
     from pam_rt.control.trajectory import load_trajectory
     from pam_rt.settings import load_settings
     from pam_rt.twin.params import load_plant
+    from pam_rt.twin.plant import Perturb
 
     if not (math.isfinite(args.rate) and 10.0 <= args.rate <= 10000.0):
         raise CommandError(f"--rate must be between 10 and 10000 Hz, got {args.rate:g}")
@@ -101,7 +121,23 @@ def run(args) -> int:
         sim = getattr(cfg.hal, "sim", None)
         start = getattr(sim, "initial_angle_rad", 0.0) if sim is not None else 0.0
 
+    if args.corners is not None:
+        if args.perturb:
+            raise CommandError("--corners and --perturb exclude each other")
+        if not (math.isfinite(args.corners) and 0.0 < args.corners < 1.0):
+            raise CommandError(f"--corners fraction must be in (0, 1), got {args.corners:g}")
+        f = args.corners
+        perturbs = [perturb] + [
+            Perturb(force_scale=1 + a * f, friction_scale=1 + b * f, valve_area_scale=1 + c * f)
+            for a in (-1, 1)
+            for b in (-1, 1)
+            for c in (-1, 1)
+        ]
+    else:
+        perturbs = [perturb]
+
     human = not getattr(args, "json", False)
+    results = []
     if human:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -114,20 +150,28 @@ def run(args) -> int:
             transient=True,
         )
         with prog:
-            task = prog.add_task(spec.name, total=1.0)
+            for i, pt in enumerate(perturbs):
+                task = prog.add_task(f"{spec.name} [{i + 1}/{len(perturbs)}]", total=1.0)
 
-            def progress(t: float, total: float) -> None:
-                prog.update(task, completed=t, total=total)
+                def progress(t: float, total: float, task=task) -> None:
+                    prog.update(task, completed=t, total=total)
 
-            res = run_sim(
-                spec, plant, ctl, args.rate, seed=args.seed, perturb=perturb,
-                initial_angle_rad=start, progress=progress,
-            )
+                results.append(
+                    run_sim(
+                        spec, plant, ctl, args.rate, seed=args.seed, perturb=pt,
+                        initial_angle_rad=start, progress=progress,
+                    )
+                )
+                prog.remove_task(task)
     else:
-        res = run_sim(
-            spec, plant, ctl, args.rate, seed=args.seed, perturb=perturb,
-            initial_angle_rad=start,
-        )
+        for pt in perturbs:
+            results.append(
+                run_sim(
+                    spec, plant, ctl, args.rate, seed=args.seed, perturb=pt,
+                    initial_angle_rad=start,
+                )
+            )
+    res = results[0]
     m = res.metrics()
     if args.plot:
         from pam_rt.control.plot import PlotUnavailable, plot_run
@@ -161,8 +205,26 @@ def run(args) -> int:
         "segments": m["segments"],
         "plot": args.plot,
     }
+    if len(results) > 1:
+        corners = []
+        for r in results[1:]:
+            mc = r.metrics()
+            corners.append(
+                {"perturb": r.info["perturb"], **{k: mc[k] for k in CORNER_KEYS}}
+            )
+        data["corners"] = corners
+        data["worst_corner"] = {
+            k: max(_worst(c[k]) for c in corners) for k in CORNER_KEYS
+        }
     emit(args, data, lambda: _render(data))
     return 0
+
+
+def _worst(v) -> float:
+    """Largest value of a metric (lists: their largest element), NaN-safe."""
+    vals = v if isinstance(v, list) else [v]
+    vals = [x for x in vals if not math.isnan(x)]
+    return max(vals) if vals else math.nan
 
 
 def _f(x: float, fmt: str) -> str:
@@ -206,5 +268,29 @@ def _render(d: dict) -> None:
         f"{d['speed_factor']:.1f} x real time ({d['speed_factor_cpu']:.1f} x per CPU s)",
     )
     console.print(t)
+    if d.get("corners"):
+        c = Table(title="plant corners (twin perturbed, controller unchanged)")
+        for col in ("force", "friction", "valve", "max ss error", "climb", "descent",
+                    "overshoot"):
+            c.add_column(col, justify="right")
+        rows = [{"perturb": d["perturb"], **{k: d[k] for k in CORNER_KEYS}}] + d["corners"]
+        for r in rows:
+            pt = r["perturb"]
+            c.add_row(
+                f"{pt['force']:g}", f"{pt['friction']:g}", f"{pt['valve']:g}",
+                f"{_f(100.0 * _worst(r['steady_state_rel_error']), '.2f')} %",
+                f"{_f(r['max_abs_error_climb'], '.4f')}",
+                f"{_f(r['max_abs_error_descent'], '.4f')}",
+                f"{_f(r['max_overshoot'], '.4f')}",
+            )
+        w = d["worst_corner"]
+        c.add_row(
+            "[bold]worst", "", "",
+            f"[bold]{_f(100.0 * w['steady_state_rel_error'], '.2f')} %",
+            f"[bold]{_f(w['max_abs_error_climb'], '.4f')}",
+            f"[bold]{_f(w['max_abs_error_descent'], '.4f')}",
+            f"[bold]{_f(w['max_overshoot'], '.4f')}",
+        )
+        console.print(c)
     if d.get("plot"):
         console.print(f"plot: {d['plot']}")

@@ -109,3 +109,21 @@ def test_parse_perturb():
     for bad in ("force", "force=x", "force=-1", "valve=inf"):
         with pytest.raises(ValueError):
             parse_perturb(bad)
+
+
+def test_cli_corners_reports_every_plant_corner(capsys):
+    rc = main(["sim-run", "--trajectory", SHORT, "--rate", "250", "--outer", "pid",
+               "--feedforward", "scheduled", "--corners", "0.2", "--json"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    corners = d["corners"]
+    assert len(corners) == 8
+    assert {(c["perturb"]["force"], c["perturb"]["friction"], c["perturb"]["valve"])
+            for c in corners} == {(a, b, c) for a in (0.8, 1.2) for b in (0.8, 1.2)
+                                  for c in (0.8, 1.2)}
+    w = d["worst_corner"]
+    assert w["max_abs_error_climb"] == max(c["max_abs_error_climb"] for c in corners)
+    assert w["steady_state_rel_error"] == max(max(c["steady_state_rel_error"]) for c in corners)
+    rc = main(["sim-run", "--trajectory", SHORT, "--corners", "--perturb", "force=1.1",
+               "--json"])
+    assert rc == 1 and "exclude" in json.loads(capsys.readouterr().out)["error"]
