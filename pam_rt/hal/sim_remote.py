@@ -92,11 +92,9 @@ class _Mapping:
         self.buf = memoryview(self.mm)
 
     def close(self) -> None:
-        try:
-            self.buf.release()
-            self.mm.close()
-        except (BufferError, ValueError):
-            pass
+        # no explicit unmap: views into it would dangle; it goes with the last view
+        self.buf = None
+        self.mm = None
 
 
 class RemoteSimHal(Hal):

@@ -53,6 +53,9 @@ EXIT_STARTUP = 1
 #: The loop died of an unexpected exception (after the safe write).
 EXIT_CRASH = 2
 
+#: Virtual clock in a daemon: longest wait per tick for the ring to drain, ms.
+BACKPRESSURE_MAX_WAIT_MS = 20
+
 #: Telemetry flag bits.
 FLAG_SATURATED = 1
 FLAG_OVERRUN = 2
@@ -338,12 +341,15 @@ class ControlLoop:
             ahead = t / self.virtual_speed - (time.monotonic() - self._mono0)
             if ahead > 0.002:
                 time.sleep(ahead)
-        if True:
-            ring = self.shm.ring
-            waited = 0
-            while ring.pending > self._ring_high and waited < 5000 and not _Flags.stop:
-                time.sleep(0.001)  # the manager drains every few ms
-                waited += 1
+        ring = self.shm.ring
+        waited = 0
+        # wait for the manager's drain (every few ms), but not forever: with no reader
+        # the loop goes on at a crawl and the lost records are counted as overflows
+        while ring.pending > self._ring_high and waited < BACKPRESSURE_MAX_WAIT_MS:
+            if _Flags.stop:
+                break
+            time.sleep(0.001)
+            waited += 1
 
     # ---------------------------------------------------------------- commands
     def _handle(self, cmd: Cmd, t: float, theta: float) -> None:
@@ -547,8 +553,11 @@ def main(argv: list[str] | None = None) -> int:
                 except Exception:  # noqa: BLE001
                     pass
             return EXIT_STARTUP
-        if args.no_rt:
-            rt = RtReport()
+        if args.no_rt or virtual:
+            # virtual time has no deadlines to keep; a flat-out FIFO loop would starve a CPU
+            why = "--no-rt" if args.no_rt else "virtual clock"
+            rt = RtReport(degraded=False, reasons=[])
+            _log(f"RT set-up not applied ({why})")
         else:
             try:
                 rt = apply_rt(settings.rt)

@@ -32,7 +32,7 @@ import mmap
 import os
 import threading
 import time
-from multiprocessing import shared_memory
+from multiprocessing import resource_tracker
 
 import numpy as np
 
@@ -196,50 +196,52 @@ def segment_names(prefix: str) -> dict[str, str]:
 
 
 class _Segment:
-    """A shared-memory segment: created (owned, unlinked on ``unlink``) or attached."""
+    """A shared-memory segment: created (owned: unlinked by ``unlink``) or attached.
+
+    ``close`` never unmaps explicitly: numpy views into ``buf`` do not pin the buffer, so
+    unmapping under them would leave dangling arrays (a segfault on the next access).
+    The mapping goes away when the last view does (it holds the mmap object alive).
+    """
 
     def __init__(self, name: str, size: int = 0, create: bool = False):
+        if _posixshmem is None:  # pragma: no cover
+            raise OSError("POSIX shared memory not available")
         self.name = name
         self.owner = create
-        self._shm = None
-        self._mmap = None
-        if create:
-            self._shm = shared_memory.SharedMemory(name=name, create=True, size=size)
-            self.buf = self._shm.buf
-        else:
-            if _posixshmem is None:  # pragma: no cover
-                raise OSError("POSIX shared memory not available")
-            fd = _posixshmem.shm_open("/" + name, os.O_RDWR, mode=0o600)
-            try:
+        flags = os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0)
+        fd = _posixshmem.shm_open("/" + name, flags, mode=0o600)
+        try:
+            if create:
+                try:
+                    os.ftruncate(fd, size)
+                except OSError:
+                    _posixshmem.shm_unlink("/" + name)
+                    raise
+            else:
                 size = os.fstat(fd).st_size
-                self._mmap = mmap.mmap(fd, size)
-            finally:
-                os.close(fd)
-            self.buf = memoryview(self._mmap)
-        self.size = len(self.buf)
+            mm = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        if create:
+            # crash cleanup: the resource tracker unlinks it if this process dies
+            resource_tracker.register("/" + name, "shared_memory")
+        self.buf = memoryview(mm)
+        self.size = size
         #: Base address for ctypes.memmove.
-        self.addr = ctypes.addressof(ctypes.c_char.from_buffer(self.buf))
+        self.addr = ctypes.addressof(ctypes.c_char.from_buffer(mm))
+        self._unlinked = False
 
     def close(self) -> None:
-        # numpy views into buf must be gone before this (the owners drop theirs first).
-        try:
-            self.buf.release()
-        except (BufferError, ValueError):
-            return  # still exported somewhere; the mapping goes away with the process
-        if self._shm is not None:
-            self._shm.close()
-        if self._mmap is not None:
-            try:
-                self._mmap.close()
-            except BufferError:
-                pass
+        self.buf = None
 
     def unlink(self) -> None:
-        if self._shm is not None:
+        if self.owner and not self._unlinked:
+            self._unlinked = True
             try:
-                self._shm.unlink()
+                _posixshmem.shm_unlink("/" + self.name)
             except FileNotFoundError:
                 pass
+            resource_tracker.unregister("/" + self.name, "shared_memory")
 
 
 def _wait_attach(name: str, timeout_s: float) -> _Segment:
