@@ -37,7 +37,7 @@ def register_bench(bsub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _run_twin(params, n: int) -> float:
+def _run_twin(params, n: int) -> tuple[float, float]:
     import numpy as np
 
     from pam_rt.twin.plant import Twin
@@ -46,11 +46,11 @@ def _run_twin(params, n: int) -> float:
     out = np.zeros(2)
     step, sample = tw.step, tw.sample_volts
     sin = math.sin
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     for i in range(n):
         step(5.0 + 3.0 * sin(i * 0.005), PERIOD_S)
         sample(out)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _run_hal(params, n: int) -> float:
@@ -70,10 +70,16 @@ def _run_hal(params, n: int) -> float:
 
 
 def measure(params, seconds: float, repeats: int) -> dict:
-    """Speed factors (simulated / wall time) of ``repeats`` runs of ``seconds`` each."""
+    """Speed factors (simulated / wall time) of ``repeats`` runs of ``seconds`` each.
+
+    ``cpu_speed_factor`` divides by this process's CPU time instead: what one core
+    delivers even when other processes compete for it (the wall figure then drops).
+    """
     n = max(1, int(round(seconds / PERIOD_S)))
     _run_twin(params, min(n, 200))  # warm-up
-    walls = [_run_twin(params, n) for _ in range(repeats)]
+    runs = [_run_twin(params, n) for _ in range(repeats)]
+    walls = [w for w, _ in runs]
+    cpus = [max(c, 1e-9) for _, c in runs]
     hal_walls = [_run_hal(params, n) for _ in range(max(1, repeats // 2))]
     factors = [n * PERIOD_S / w for w in walls]
     med = statistics.median(walls)
@@ -82,6 +88,7 @@ def measure(params, seconds: float, repeats: int) -> dict:
         "steps_per_run": n,
         "speed_factor": statistics.median(factors),
         "speed_factors": factors,
+        "cpu_speed_factor": statistics.median(n * PERIOD_S / c for c in cpus),
         "steps_per_s": n / med,
         "us_per_step": med / n * 1e6,
         "sim_hal_speed_factor": statistics.median(n * PERIOD_S / w for w in hal_walls),
@@ -108,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         t.add_row("speed factor (median)", f"[{'green' if ok else 'red'}]"
                   f"{res['speed_factor']:.1f}x[/] (target >= 50x)")
         t.add_row("per run", ", ".join(f"{f:.1f}x" for f in res["speed_factors"]))
+        t.add_row("by CPU time (one core, median)", f"{res['cpu_speed_factor']:.1f}x")
         t.add_row("steps / s", f"{res['steps_per_s']:.0f}")
         t.add_row("us / step (incl. sensor sampling)", f"{res['us_per_step']:.2f}")
         t.add_row("through SimHal (read + write)", f"{res['sim_hal_speed_factor']:.1f}x, "

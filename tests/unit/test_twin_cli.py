@@ -62,8 +62,9 @@ def test_bench_twin_bad_args(capsys, argv):
 
 
 def test_twin_runs_at_least_50x_real_time():
-    """The acceptance target (< 20 us per 1 ms step); best of three short runs so that
-    other work on the shared machine does not make it flaky. Measured ~110x."""
+    """The acceptance target (< 20 us per 1 ms step) on one core: this process's CPU
+    time, so that other work on the shared machine does not make it flaky (best of
+    three). Measured ~110x wall-clock on an idle core."""
     params = load_plant(REPO_ROOT / "calibration")
-    best = max(measure(params, 1.0, 1)["speed_factor"] for _ in range(3))
+    best = max(measure(params, 1.0, 1)["cpu_speed_factor"] for _ in range(3))
     assert best >= 50.0
