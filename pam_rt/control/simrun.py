@@ -186,6 +186,8 @@ def run_sim(
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0
     info = {
+        # What the valve was left at once the HAL closed (its safe voltage).
+        "valve_after_V": hal.last_written,
         "outer": settings.outer,
         "feedforward": settings.feedforward,
         "controller": settings.controller if settings.outer == "hinf" else None,

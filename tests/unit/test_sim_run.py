@@ -34,6 +34,7 @@ def test_paper_controller_holds_every_steady_state_within_2_percent(rate, contro
     assert 0.05 < m["max_abs_error_climb"] < 0.8
     assert m["max_overshoot"] < 0.05
     # The valve ended at its safe voltage (SimHal closed).
+    assert res.info["valve_after_V"] == PLANT.valve.safe_voltage_V
     assert res.info["ticks"] == len(res.t)
 
 
