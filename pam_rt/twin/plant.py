@@ -9,7 +9,8 @@ State vector (SI, internal):
 ``F_h``    Dahl hysteresis force, adds to the muscle tension          N
 ``xi``     spool position, normalised, > 0 fills, < 0 vents           1
 ``xi_dot`` spool velocity                                             1/s
-``p_s``    pressure-sensor lag state (first order), gauge             bar
+``p_m``    pressure-sensor lag state (first order), gauge             bar
+``th_m``   angle-sensor lag state (first order; lag 0 = none)        rad
 =========  =======================================================  ======
 
 Equations (twin.md):
@@ -51,7 +52,7 @@ import numpy as np
 from pam_rt.config import spec
 from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE
 from pam_rt.twin import mechanism as mech_mod
-from pam_rt.twin.muscle import force_coeffs
+from pam_rt.twin.muscle import force_coeffs, volume_m3
 from pam_rt.twin.params import PlantParams
 from pam_rt.twin.valve import flow_function, spool_matrices, xi_command
 
@@ -191,7 +192,9 @@ class Twin:
     """The nonlinear rig in SI units (see the module docstring for state and scheme).
 
     ``theta0`` [rad] and ``p0_bar`` [bar gauge] set the initial state; ``p0_bar=None``
-    starts at the static-equilibrium pressure of ``theta0`` (at rest). The spool starts
+    starts at the static-equilibrium pressure of ``theta0`` (at rest). Below about
+    4.5 deg that pressure is 0 bar and the pre-stretched muscle alone lifts the arm to
+    its passive rest angle. The spool starts
     at the position of the valve's safe voltage, which is also the held input until the
     first :meth:`step`. ``seed`` seeds the sensor noise only: the plant is deterministic.
     """
@@ -241,11 +244,10 @@ class Twin:
         self._xi = self._xc
         self._xv = 0.0
         self._t = 0.0
-        #: Cumulative net air mass into the muscle [kg] and boundary work p dV [J]
-        #: (bookkeeping for the gas-model tests; trapezoid-free RK4-weighted sums).
+        #: Cumulative net air mass into the muscle [kg] and boundary work int p dV [J],
+        #: integrated with the same RK4 weights as the state (gas bookkeeping tests).
         self.mass_in_kg = 0.0
         self.work_pdv_J = 0.0
-        self._fill_count = 0
         p0 = steady_pressure_bar_plant(params, theta0, perturb) if p0_bar is None else p0_bar
         self.set_state(theta0, 0.0, p0)
 
@@ -314,8 +316,6 @@ class Twin:
 
     def chamber_volume_m3(self) -> float:
         """Muscle chamber volume at the current angle [m^3] (incl. dead volume)."""
-        from pam_rt.twin.muscle import volume_m3
-
         s = mech_mod.contraction_m(self._th, self.params.mechanism)
         return volume_m3(s, self.params.muscle)
 
