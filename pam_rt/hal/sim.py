@@ -164,11 +164,17 @@ class SimHal(Hal):
         self._open = True
         self._fresh = True
         self._t_last = time.monotonic()
-        self.write(self.safe_voltage)
+        try:
+            self.write(self.safe_voltage)
+        except Exception:
+            self._open = False
+            raise
 
     def close(self) -> None:
-        """Write the safe voltage (best effort, never raises) and stop. Idempotent."""
-        self.write_safe()
+        """Write the safe voltage (best effort, never raises) and stop. Idempotent: a
+        closed backend has already driven its safe output."""
+        if self._open:
+            self.write_safe()
         self._open = False
 
     # -------------------------------------------------------------- per tick
@@ -203,6 +209,8 @@ class SimHal(Hal):
 
     def write(self, volts: float) -> None:
         """Latch a valve voltage, clamped to the valve's min_V..max_V (0..10 V)."""
+        if not self._open:
+            raise HalError("SimHal.write() before open()")
         if self._write_err is not None:
             self._consume_write_error()
         v = float(volts)

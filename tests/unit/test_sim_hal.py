@@ -10,7 +10,7 @@ import pytest
 from pam_rt import REPO_ROOT
 from pam_rt.calibration import ANGLE_IMPLAUSIBLE, PRESSURE_IMPLAUSIBLE, SensorCalibration
 from pam_rt.config import ConfigError, from_mapping
-from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalFault
+from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError, HalFault
 from pam_rt.hal.sim import DEVICE_LOST_CODE, SimHal, SimSettings
 from pam_rt.twin.params import load_plant
 from pam_rt.twin.plant import Perturb, Twin
@@ -81,6 +81,29 @@ def test_open_and_close_write_safe_and_close_is_idempotent():
     assert n_open == 1
     h.close()
     assert h.last_written == h.safe_voltage and not h.is_open
+    assert h.n_writes == 3  # the second close had nothing left to do
+
+
+def test_io_before_open_is_an_error():
+    h = SimHal(P, SimSettings(), PERIOD)
+    with pytest.raises(HalError, match="before open"):
+        h.write(5.0)
+    with pytest.raises(HalError, match="before open"):
+        h.read(np.zeros(N_AI))
+    assert h.write_safe() is False
+    assert h.n_writes == 0
+
+
+def test_open_fails_cleanly_when_the_device_is_gone():
+    h = SimHal(P, SimSettings(), PERIOD)
+    h.inject("write_error")
+    with pytest.raises(HalFault):
+        h.open()
+    assert not h.is_open
+    h.clear_faults()
+    h.open()
+    assert h.last_written == h.safe_voltage
+    h.close()
 
 
 def test_realtime_clock_advances_by_elapsed_time():
