@@ -167,3 +167,15 @@ def test_perturb_scales_act():
         slow.step(10.0, DT)
         fast.step(10.0, DT)
     assert slow.p_bar == pytest.approx(0.5 * fast.p_bar, rel=0.15)
+
+
+def test_fill_side_below_reverses_the_valve():
+    rev = replace(P, valve=replace(P.valve, command=replace(P.valve.command,
+                                                            fill_side="below")))
+    a = Twin(P, theta0=0.5)
+    b = Twin(rev, theta0=0.5)
+    for _ in range(50):
+        a.step(8.0, DT)
+        b.step(2.0, DT)  # mirror image about the 5 V centre
+    assert b.p_bar == pytest.approx(a.p_bar, rel=1e-9)
+    assert b.p_bar > 3.0
