@@ -106,6 +106,15 @@ class ValveParams:
             raise ValueError(
                 f"safe_voltage_V must lie within command.min_V..max_V, got {self.safe_voltage_V}"
             )
+        # The safe output must vent: on the exhaust side of the centre (or at it).
+        vents = (self.safe_voltage_V <= c.centre_V if c.fill_side == "above"
+                 else self.safe_voltage_V >= c.centre_V)
+        if not vents:
+            side = "<=" if c.fill_side == "above" else ">="
+            raise ValueError(
+                f"safe_voltage_V {self.safe_voltage_V} would fill the muscle: with "
+                f"command.fill_side {c.fill_side!r} it must be {side} centre_V {c.centre_V}"
+            )
 
 
 # --------------------------------------------------------------------------- sensors

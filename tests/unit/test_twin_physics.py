@@ -170,12 +170,23 @@ def test_perturb_scales_act():
 
 
 def test_fill_side_below_reverses_the_valve():
-    rev = replace(P, valve=replace(P.valve, command=replace(P.valve.command,
-                                                            fill_side="below")))
+    cmd = replace(P.valve.command, fill_side="below")
+    rev = replace(P, valve=replace(P.valve, command=cmd, safe_voltage_V=5.3))
     a = Twin(P, theta0=0.5)
     b = Twin(rev, theta0=0.5)
+    b.block_spool(a.xi)  # same (venting) spool start; xi > 0 fills on both
     for _ in range(50):
         a.step(8.0, DT)
         b.step(2.0, DT)  # mirror image about the 5 V centre
     assert b.p_bar == pytest.approx(a.p_bar, rel=1e-9)
     assert b.p_bar > 3.0
+
+
+def test_safe_voltage_on_the_filling_side_is_rejected(tmp_path):
+    from pam_rt.config import ConfigError, load
+    from pam_rt.twin.params import ValveParams
+
+    text = (REPO_ROOT / "calibration" / "valve.yaml").read_text()
+    (tmp_path / "valve.yaml").write_text(text.replace("fill_side: above", "fill_side: below"))
+    with pytest.raises(ConfigError, match="would fill the muscle"):
+        load(tmp_path / "valve.yaml", ValveParams)
