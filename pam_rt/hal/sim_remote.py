@@ -20,7 +20,7 @@ word    name                 meaning
 5, 6    v_p, v_theta         transducer volts, as the NI 9205 would read them
 7       t_plant              plant time of that sample, s
 8       u_cmd                valve voltage last commanded by a client, V
-9       u_count              number of client writes
+9       u_count              reserved
 10      u_applied            voltage the simulated valve really applies, V
 11-13   theta, omega, p_bar  plant state (rad, rad/s, bar gauge), for tests
 14, 15  read_err, write_err  injected HAL errors still to raise (-1 = until cleared)
@@ -38,6 +38,7 @@ import json
 import math
 import mmap
 import os
+import struct
 import time
 
 import numpy as np
@@ -76,6 +77,17 @@ class TwinLayout:
     ACK_OFF = REQ_OFF + REQ_BYTES
     ACK_BYTES = 512
     SIZE = ACK_OFF + ACK_BYTES
+
+
+_unpack_q = struct.Struct("<q").unpack_from
+_pack_d = struct.Struct("<d").pack_into
+#: ready, heartbeat, sensor_seq, v_p, v_theta (words 2..6)
+_unpack_head = struct.Struct("<qqqdd").unpack_from
+_OFF_READY = TwinLayout.READY * 8
+_OFF_SEQ = TwinLayout.SENSOR_SEQ * 8
+_OFF_READ_ERR = TwinLayout.READ_ERR * 8
+_OFF_WRITE_ERR = TwinLayout.WRITE_ERR * 8
+_OFF_U_CMD = TwinLayout.U_CMD * 8
 
 
 class _Mapping:
@@ -128,6 +140,7 @@ class RemoteSimHal(Hal):
         self.attach_timeout_s = float(attach_timeout_s)
         self.safe_on_open = safe_on_open
         self._map: _Mapping | None = None
+        self._buf = None
         self.f: np.ndarray | None = None
         self.i: np.ndarray | None = None
         self._hb = -1
@@ -157,6 +170,7 @@ class RemoteSimHal(Hal):
                 )
             time.sleep(0.01)
         self._map, self.f, self.i = m, f, i
+        self._buf = m.buf
         self._req = np.ndarray((L.REQ_BYTES,), np.uint8, buffer=m.buf, offset=L.REQ_OFF)
         self._ack = np.ndarray((L.ACK_BYTES,), np.uint8, buffer=m.buf, offset=L.ACK_OFF)
         self._hb = int(i[L.HEARTBEAT])
@@ -172,29 +186,22 @@ class RemoteSimHal(Hal):
             return
         self.write_safe()
         self._open = False
-        self.f = self.i = self._req = self._ack = None
+        self.f = self.i = self._req = self._ack = self._buf = None
         self._map.close()
         self._map = None
 
     # -------------------------------------------------------------- per tick
     def read(self, out) -> None:
         """Latest transducer volts into out[0:2]; never blocks."""
-        i = self.i
-        if i is None:
+        buf = self._buf
+        if buf is None:
             raise HalError("RemoteSimHal.read() before open()")
-        L = TwinLayout
-        e = i[L.READ_ERR]
-        if e != 0:
-            if e > 0:
-                i[L.READ_ERR] = e - 1
-            raise HalFault(
-                f"DAQmx error {TWIN_STALE_CODE} during read (simulated): device cannot be "
-                "accessed",
-                code=TWIN_STALE_CODE,
-            )
-        if i[L.READY] != 1:
+        # struct reads: one C call per group of words, far cheaper than numpy items
+        if _unpack_q(buf, _OFF_READ_ERR)[0] != 0:
+            self._consume_error(TwinLayout.READ_ERR, "read")
+        ready, hb, s1, vp, va = _unpack_head(buf, _OFF_READY)
+        if ready != 1:
             raise HalFault("twin process stopped", code=TWIN_STALE_CODE)
-        hb = i[L.HEARTBEAT]
         now = self._mono()
         if hb != self._hb:
             self._hb = hb
@@ -204,34 +211,32 @@ class RemoteSimHal(Hal):
                 f"twin process stopped responding (no update for {now - self._hb_t:.3f} s)",
                 code=TWIN_STALE_CODE,
             )
-        f = self.f
         for _ in range(1000):
-            s1 = i[L.SENSOR_SEQ]
-            if s1 & 1:
-                continue
-            vp = f[L.V_P]
-            va = f[L.V_THETA]
-            if i[L.SENSOR_SEQ] == s1:
+            if not s1 & 1 and _unpack_q(buf, _OFF_SEQ)[0] == s1:
                 out[AI_PRESSURE] = vp
                 out[AI_ANGLE] = va
                 return
+            ready, hb, s1, vp, va = _unpack_head(buf, _OFF_READY)
         raise HalFault("twin sensor block never stable", code=TWIN_STALE_CODE)
+
+    def _consume_error(self, word: int, what: str) -> None:
+        i = self.i
+        e = int(i[word])
+        if e > 0:
+            i[word] = e - 1
+        raise HalFault(
+            f"DAQmx error {TWIN_STALE_CODE} during {what} (simulated): device cannot be "
+            "accessed",
+            code=TWIN_STALE_CODE,
+        )
 
     def write(self, volts: float) -> None:
         """Command the valve (clamped to v_min..v_max). May raise HalFault."""
-        i = self.i
-        if i is None:
+        buf = self._buf
+        if buf is None:
             raise HalError("RemoteSimHal.write() before open()")
-        L = TwinLayout
-        e = i[L.WRITE_ERR]
-        if e != 0:
-            if e > 0:
-                i[L.WRITE_ERR] = e - 1
-            raise HalFault(
-                f"DAQmx error {TWIN_STALE_CODE} during write (simulated): device cannot be "
-                "accessed",
-                code=TWIN_STALE_CODE,
-            )
+        if _unpack_q(buf, _OFF_WRITE_ERR)[0] != 0:
+            self._consume_error(TwinLayout.WRITE_ERR, "write")
         v = float(volts)
         if not math.isfinite(v):
             raise HalFault(f"valve voltage is not finite: {volts!r}")
@@ -239,8 +244,7 @@ class RemoteSimHal(Hal):
             v = self._v_min
         elif v > self._v_max:
             v = self._v_max
-        self.f[L.U_CMD] = v
-        i[L.U_COUNT] = i[L.U_COUNT] + 1
+        _pack_d(buf, _OFF_U_CMD, v)
         self.last_written = v
 
     # -------------------------------------------------------------- observation

@@ -39,7 +39,16 @@ from pam_rt.calibration import SensorCalibration
 from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError, HalFault
 from pam_rt.runtime.loop import FixedRateExecutor, MonotonicClock, TimingStats, VirtualClock
 from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt
-from pam_rt.runtime.shm import HIST_PHASES, ST, TLM, AckCode, Cmd, ShmSet
+from pam_rt.runtime.shm import (
+    HIST_PHASES,
+    ST,
+    TLM_HEAD,
+    TLM_TAIL,
+    TLM_TAIL_OFFSET,
+    AckCode,
+    Cmd,
+    ShmSet,
+)
 from pam_rt.runtime.supervisor import Fault, State, Supervisor
 from pam_rt.settings import Settings, load_settings
 from pam_rt.twin.params import PlantParams, load_plant
@@ -60,13 +69,8 @@ BACKPRESSURE_MAX_WAIT_MS = 20
 FLAG_SATURATED = 1
 FLAG_OVERRUN = 2
 
-# Telemetry slots (indices into the ring's float64/int64 staging views).
-_I_TICK, _I_STATE, _I_FAULT, _I_FLAGS = TLM["tick"], TLM["state"], TLM["fault"], TLM["flags"]
-_F_T, _F_R, _F_RD, _F_RDD = TLM["t"], TLM["r"], TLM["rd"], TLM["rdd"]
-_F_THETA, _F_OMEGA, _F_P, _F_PD = TLM["theta"], TLM["omega"], TLM["p"], TLM["p_demand"]
-_F_U, _F_UFF, _F_VP, _F_VA = TLM["u"], TLM["u_ff"], TLM["v_p"], TLM["v_theta"]
-_F_LATE, _F_EXEC, _F_PER = TLM["lateness_us"], TLM["exec_us"], TLM["period_us"]
-_X0 = TLM["x"]
+_pack_head = TLM_HEAD.pack_into
+_pack_tail = TLM_TAIL.pack_into
 
 
 def build_hal(settings: Settings, plant: PlantParams, prefix: str | None = None) -> Hal:
@@ -147,7 +151,6 @@ class ControlLoop:
         )
         self.safe_v = float(hal.safe_voltage)
         self.raw = np.zeros(N_AI)
-        self.xbuf = np.full(8, np.nan)
         self.status_every = ls.status_every_ticks
         self.rt = rt_report if rt_report is not None else RtReport()
         #: Virtual clock in a daemon: pace to virtual_speed x real time and wait for
@@ -163,8 +166,6 @@ class ControlLoop:
         self._pid = os.getpid()
         self._wall0 = time.time()
         self._mono0 = time.monotonic()
-        self._tlm_f = shm.ring.f8
-        self._tlm_i = shm.ring.i8
         self._st_f = shm.status.f8
         self._st_i = shm.status.i8
         self._status_tick = 0
@@ -263,47 +264,25 @@ class ControlLoop:
         return not (_Flags.stop or self.exit_requested)
 
     def _publish_tick(self, t: float, theta: float, p: float, v_p: float, v_a: float) -> None:
-        f = self._tlm_f
-        i = self._tlm_i
         sup = self.sup
         casc = self.cascade
         ex = self.ex
         st = self.stats
-        i[_I_TICK] = ex.tick
-        f[_F_T] = t
-        i[_I_STATE] = sup.state
-        i[_I_FAULT] = sup.fault_code
-        flags = 0
+        ring = self.shm.ring
+        flags = FLAG_OVERRUN if (ex.overrun or ex.missed) else 0
         if sup.closed_loop:
             if casc.saturated:
                 flags |= FLAG_SATURATED
-            f[_F_PD] = casc.p_demand
-            f[_F_OMEGA] = casc.omega_est
-            f[_F_UFF] = casc.u_ff
-            casc.state_vector(self.xbuf)
+            pd, om, uff = casc.p_demand, casc.omega_est, casc.u_ff
+            casc.state_vector(ring.x)
         else:
-            f[_F_PD] = math.nan
-            f[_F_OMEGA] = math.nan
-            f[_F_UFF] = math.nan
-            self.xbuf.fill(math.nan)
-        if ex.overrun or ex.missed:
-            flags |= FLAG_OVERRUN
-        i[_I_FLAGS] = flags
-        f[_F_R] = sup.r
-        f[_F_RD] = sup.rd
-        f[_F_RDD] = sup.rdd
-        f[_F_THETA] = theta
-        f[_F_P] = p
-        f[_F_U] = self.u
-        f[_F_VP] = v_p
-        f[_F_VA] = v_a
-        xb = self.xbuf
-        for k in range(8):
-            f[_X0 + k] = xb[k]
-        f[_F_LATE] = st.lateness.last
-        f[_F_PER] = st.period.last
-        f[_F_EXEC] = (self.clock.now() - ex.wake) * 1e6
-        self.shm.ring.commit()
+            pd = om = uff = math.nan
+            ring.x.fill(math.nan)
+        _pack_head(ring.stage_buf, 0, ex.tick, t, sup.state, sup.fault_code, flags,
+                   sup.r, sup.rd, sup.rdd, theta, om, p, pd, self.u, uff, v_p, v_a)
+        _pack_tail(ring.stage_buf, TLM_TAIL_OFFSET, st.lateness.last,
+                   (self.clock.now() - ex.wake) * 1e6, st.period.last)
+        ring.commit()
 
     def _publish_status(self, t: float) -> None:
         sb = self.shm.status

@@ -30,6 +30,7 @@ import ctypes
 import enum
 import mmap
 import os
+import struct
 import threading
 import time
 from multiprocessing import resource_tracker
@@ -44,6 +45,9 @@ except ImportError:  # pragma: no cover - non-POSIX
 __all__ = [
     "TELEMETRY_DTYPE",
     "TLM",
+    "TLM_HEAD",
+    "TLM_TAIL",
+    "TLM_TAIL_OFFSET",
     "ST",
     "N_CTRL_STATES",
     "STATUS_DTYPE",
@@ -92,6 +96,16 @@ TELEMETRY_DTYPE = np.dtype(
 #: Telemetry field -> index into the staging record's float64/int64 views (``x`` is the
 #: first of N_CTRL_STATES consecutive slots).
 TLM = {name: TELEMETRY_DTYPE.fields[name][1] // 8 for name in TELEMETRY_DTYPE.names}
+
+#: The fields before ``x`` (tick .. v_theta) as one struct: the loop writes them with a
+#: single ``pack_into`` call into ``TelemetryRing.stage_buf`` (much cheaper than one
+#: numpy item assignment per field).
+TLM_HEAD = struct.Struct("<qdqqq" + "d" * 11)
+#: lateness_us, exec_us, period_us at byte offset TLM_TAIL_OFFSET.
+TLM_TAIL = struct.Struct("<ddd")
+TLM_TAIL_OFFSET = TELEMETRY_DTYPE.fields["lateness_us"][1]
+assert TLM_HEAD.size == TELEMETRY_DTYPE.fields["x"][1]
+assert TLM_TAIL_OFFSET + TLM_TAIL.size == TELEMETRY_DTYPE.itemsize
 
 _REASON_BYTES = 160
 _RT_REASONS_BYTES = 320
@@ -316,6 +330,10 @@ class TelemetryRing(_Base):
         self._stage = np.zeros(1, TELEMETRY_DTYPE)
         self.f8 = self._stage.view(np.float64)
         self.i8 = self._stage.view(np.int64)
+        #: The staging record's bytes (for TLM_HEAD/TLM_TAIL.pack_into).
+        self.stage_buf = memoryview(self._stage.view(np.uint8))
+        #: The staging record's controller states (float64[N_CTRL_STATES] view).
+        self.x = self.f8[TLM["x"] : TLM["x"] + N_CTRL_STATES]
         self._stage_addr = self._stage.ctypes.data
         self._w = int(self._hdr[_R_WRITTEN])
         self._memmove = ctypes.memmove

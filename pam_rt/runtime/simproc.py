@@ -126,7 +126,7 @@ def run(settings: Settings, prefix: str, substep_us: float = DEFAULT_SUBSTEP_US,
         f[L.U_CMD] = hal.safe_voltage
         rt = _apply_rt(settings)
         tw = hal.twin
-        last_count = 0
+        last_cmd = float(f[L.U_CMD])
         last_req = 0
 
         def publish() -> None:
@@ -150,10 +150,10 @@ def run(settings: Settings, prefix: str, substep_us: float = DEFAULT_SUBSTEP_US,
         now = time.monotonic
         nxt = now() + dt
         while not _Stop.flag and i[L.SHUTDOWN] == 0:
-            c = i[L.U_COUNT]
-            if c != last_count:
-                last_count = c
-                hal.write(f[L.U_CMD])
+            c = float(f[L.U_CMD])
+            if c != last_cmd:
+                last_cmd = c
+                hal.write(c)
             hal.read(out)
             publish()
             i[L.HEARTBEAT] += 1
