@@ -106,7 +106,7 @@ class Cascade:
             ff_mode, nominal=nominal, model_set=model_set, source=ms_src
         )
         self.velocity = VelocityEstimator(self.period_s, s.velocity_cutoff_hz, s.velocity_damping)
-        self.inner = PressureController(plant, s.pressure_gain_per_s)
+        self.inner = PressureController(plant, s.pressure_gain_per_s, s.flux_floor_bar)
         self.safe_voltage = plant.valve.safe_voltage_V
         self.p_demand = 0.0
         self.p_demand_dot = 0.0

@@ -31,7 +31,9 @@ The law, one tick:
 4. volts = centre +- half_span * xi (``fill_side``), clamped to the command range.
 
 A demand the valve cannot deliver saturates the spool at +-1 (full open); ``saturated``
-says so.
+says so. Within ``flux_floor_bar`` of atmosphere (venting) or of the supply (filling)
+the orifice's flux is taken as its value at that difference, so that an empty muscle
+does not make the valve chatter between full vent and fill on sensor noise.
 """
 
 from __future__ import annotations
@@ -55,6 +57,8 @@ XI_TABLE_POINTS = 801
 #: Grid points whose areas a straight line through their neighbours reproduces within
 #: this fraction of the full area are dropped from the table.
 XI_TABLE_TOL = 1e-12
+#: Default flux floor of the inversion, bar of pressure difference (see __init__).
+FLUX_FLOOR_BAR = 0.02
 #: Joint-angle table of the chamber volume and its angle derivative: range [rad] and
 #: points (0.5 mrad spacing: interpolation error far below the model's own).
 THETA_TABLE_RANGE_RAD = (-0.1, 1.7)
@@ -69,9 +73,13 @@ class PressureController:
     ``saturated`` (spool at +-1).
     """
 
-    def __init__(self, plant: PlantParams, kp_per_s: float):
+    def __init__(
+        self, plant: PlantParams, kp_per_s: float, flux_floor_bar: float = FLUX_FLOOR_BAR
+    ):
         if not kp_per_s > 0.0:
             raise ValueError(f"pressure loop gain must be > 0, got {kp_per_s}")
+        if not flux_floor_bar >= 0.0:
+            raise ValueError(f"flux floor must be >= 0 bar, got {flux_floor_bar}")
         self.plant = plant
         self.kp = float(kp_per_s)
         v = plant.valve
@@ -82,6 +90,13 @@ class PressureController:
         self._rt = g.R_J_per_kgK * g.T_K
         self._patm = g.atmosphere_bar * PA_PER_BAR
         self._ps = v.supply_bar * PA_PER_BAR + self._patm
+        # Near atmosphere (venting) or near supply (filling) an orifice's flux goes to 0
+        # and inverting it would slam the spool to its end for the smallest request; the
+        # inversion uses at least the flux at flux_floor_bar of pressure difference. The
+        # real flow is then smaller than asked for, which the Kp term absorbs.
+        fl = flux_floor_bar * PA_PER_BAR
+        self._cv_min = mass_flow_kg_s(1.0, self._patm + fl, self._patm, g, self._bcrit)
+        self._cf_min = mass_flow_kg_s(1.0, self._ps, max(self._ps - fl, 0.0), g, self._bcrit)
         cmd = v.command
         self._centre = cmd.centre_V
         self._span = cmd.half_span_V if cmd.fill_side == "above" else -cmd.half_span_V
@@ -169,6 +184,10 @@ class PressureController:
     def spool_for_flow(self, mdot: float, p_bar: float) -> float:
         """Spool position in [-1, 1] whose net flow at pressure p is mdot (saturating)."""
         cf, cv = self.flux_coefficients(p_bar)
+        if cf < self._cf_min:
+            cf = self._cf_min
+        if cv < self._cv_min:
+            cv = self._cv_min
         af = self._af
         av = self._av
         n = self._n

@@ -66,6 +66,9 @@ class ControlSettings:
     #: Inner feedback-linearisation loop gain Kp of eq. 12, 1/s (pressure error time
     #: constant 1/Kp).
     pressure_gain_per_s: float = spec(default=40.0, gt=0.0, le=1000.0)
+    #: The inner loop's flow inversion uses at least the orifice flux at this pressure
+    #: difference (near atmosphere the vent flux vanishes), bar.
+    flux_floor_bar: float = spec(default=0.02, ge=0.0, le=1.0)
     #: Cut-off of the angle-velocity estimator (2nd-order state-variable filter), Hz.
     velocity_cutoff_hz: float = spec(default=20.0, gt=0.0, le=500.0)
     #: Damping ratio of the velocity estimator.

@@ -106,7 +106,8 @@ def test_saturation_and_leakage_compensation():
 
 def test_fill_side_below_mirrors_the_command():
     cmd = dataclasses.replace(PLANT.valve.command, fill_side="below")
-    plant_b = dataclasses.replace(PLANT, valve=dataclasses.replace(PLANT.valve, command=cmd))
+    valve_b = dataclasses.replace(PLANT.valve, command=cmd, safe_voltage_V=5.3)
+    plant_b = dataclasses.replace(PLANT, valve=valve_b)
     a = PressureController(PLANT, 40.0).step(1.0, 8.0, 1.0, 0.5, 0.0)
     b = PressureController(plant_b, 40.0).step(1.0, 8.0, 1.0, 0.5, 0.0)
     assert a - 5.0 == pytest.approx(5.0 - b)
@@ -160,3 +161,17 @@ def test_1hz_sine_of_0p3_bar_is_tracked_within_10_percent():
     coef = np.linalg.lstsq(basis, p[m], rcond=None)[0]
     amp = math.hypot(coef[0], coef[1])
     assert abs(amp / 0.3 - 1.0) < 0.10
+
+
+def test_empty_muscle_does_not_make_the_valve_chatter():
+    """Demand clamped at 0 bar with the muscle at atmosphere: sensor noise either side of
+    0 bar must not swing the valve between full vent (0 V) and filling."""
+    pc = PressureController(PLANT, kp_per_s=40.0)
+    rng = np.random.default_rng(0)
+    us = [pc.step(0.0, 0.0, float(n), 0.08, 0.0) for n in 0.005 * rng.standard_normal(500)]
+    assert min(us) > 3.5 and max(us) < 5.0
+    # Without the floor, a reading of exactly 0 bar (no vent flux at all) slams the
+    # spool to its vent end.
+    raw = PressureController(PLANT, kp_per_s=40.0, flux_floor_bar=0.0)
+    assert raw.step(0.0, 0.0, 0.0, 0.08, 0.0) == 0.0
+    assert pc.step(0.0, 0.0, 0.0, 0.08, 0.0) > 4.5
