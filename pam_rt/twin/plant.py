@@ -54,10 +54,11 @@ from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE
 from pam_rt.twin import mechanism as mech_mod
 from pam_rt.twin.muscle import force_coeffs, volume_m3
 from pam_rt.twin.params import PlantParams
-from pam_rt.twin.valve import flow_function, spool_matrices, xi_command
+from pam_rt.twin.valve import M2_PER_MM2, flow_function, spool_matrices, xi_command
 
 #: Pascal per bar.
 PA_PER_BAR = 1e5
+_BAR_PER_PA = 1.0 / PA_PER_BAR
 #: Pressure floor of the integrator [Pa abs]: a numerical guard, never reached physically.
 _P_FLOOR_PA = 1e3
 #: Normal deviates drawn per refill of the sensor-noise block (two per sample).
@@ -116,7 +117,7 @@ def _rhs_factory(params: PlantParams, perturb: Perturb):
     pr_l = val.flow.laminar_pr
     psi_l = flow_function(pr_l, kap, bcrit)
     lam = psi_l / (1.0 - pr_l)
-    a_max = val.flow.a_eff_max_mm2 * 1e-6 * perturb.valve_area_scale
+    a_max = val.flow.a_eff_max_mm2 * M2_PER_MM2 * perturb.valve_area_scale
     und = val.flow.underlap_frac
     supply = [((perturb.supply_bar if perturb.supply_bar is not None else val.supply_bar)
                * PA_PER_BAR + patm)]
@@ -138,7 +139,7 @@ def _rhs_factory(params: PlantParams, perturb: Perturb):
         s = ca * pc_ + rr - x0 + s_pre
         r = ca * ps_ - q * ca * pc_ / rr
         kp = s * kap_per_m
-        pg = (p - patm) * 1e-5
+        pg = (p - patm) * _BAR_PER_PA
         f = ((fa * pg + fb) * math.exp(fc * kp) + fd * pg * kp + fe * pg + ff) * fscale
         if f < 0.0:
             f = 0.0
@@ -382,7 +383,7 @@ class Twin:
             self._lag_ap = 1.0 - math.exp(-dt / self._p_tau) if self._p_tau > 0.0 else 1.0
             self._lag_aa = 1.0 - math.exp(-dt / self._a_tau) if self._a_tau > 0.0 else 1.0
             self._lag_dt = dt
-        self._pm += self._lag_ap * ((p - self._patm) * 1e-5 - self._pm)
+        self._pm += self._lag_ap * ((p - self._patm) * _BAR_PER_PA - self._pm)
         self._thm += self._lag_aa * (th - self._thm)
 
     def accel(self, theta: float, omega: float, p_bar: float, f_h: float = 0.0) -> float:

@@ -27,6 +27,8 @@ from pam_rt.twin.params import Flow, Gas, Spool, ValveCommand
 #: refer to it.
 ANR_PRESSURE_PA = 1.013e5
 ANR_TEMPERATURE_K = 293.15
+#: Square metres per square millimetre (valve.yaml gives areas in mm^2).
+M2_PER_MM2 = 1e-6
 
 
 def flow_function(pr: float, kappa: float, b_crit: float) -> float:
@@ -78,7 +80,7 @@ def orifice_areas_m2(xi: float, flow: Flow) -> tuple[float, float]:
     open by ``underlap_frac`` of the full area (the mid-position leakage); the fill area
     reaches a_eff_max at xi >= 1 - underlap, the vent area at xi <= -(1 - underlap).
     """
-    a_max = flow.a_eff_max_mm2 * 1e-6
+    a_max = flow.a_eff_max_mm2 * M2_PER_MM2
     u = flow.underlap_frac
     x = -1.0 if xi < -1.0 else (1.0 if xi > 1.0 else xi)
     f = x + u
@@ -130,6 +132,7 @@ def spool_rhs(x: float, v: float, xi_c: float, spool: Spool) -> tuple[float, flo
 __all__ = [
     "ANR_PRESSURE_PA",
     "ANR_TEMPERATURE_K",
+    "M2_PER_MM2",
     "flow_function",
     "mass_flow_kg_s",
     "standard_flow_l_min",
