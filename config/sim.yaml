@@ -18,7 +18,8 @@ loop:
 
 rt:
   priority: 80                    # SCHED_FIFO priority of the control process (0 = don't)
-  cpu: null                       # pin to this CPU (null = no pinning)
+  cpu: 1                          # pin the loop to this CPU (null = no pinning); the twin
+                                  # process then keeps off it (measured: fewer overruns)
   mlock: true                     # mlockall(MCL_CURRENT|MCL_FUTURE)
   gc_freeze: true                 # gc.freeze() + gc.disable() before the loop
   lock_required: false            # false: run degraded (and say so) when the OS refuses

@@ -92,6 +92,14 @@ def _on_signal(signum, frame) -> None:  # noqa: ARG001
 
 
 def _apply_rt(settings: Settings) -> str:
+    if settings.rt.cpu is not None:
+        # keep off the control loop's CPU: sharing it would evict the loop's caches
+        try:
+            others = os.sched_getaffinity(0) - {settings.rt.cpu}
+            if others:
+                os.sched_setaffinity(0, others)
+        except OSError:
+            pass
     pr = settings.rt.priority - PRIORITY_BELOW_CONTROL
     if settings.rt.priority <= 0 or pr < 1:
         return "default scheduler"

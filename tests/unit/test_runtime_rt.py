@@ -1,0 +1,59 @@
+"""RT set-up: applied when allowed, reported as degraded (never fatal) when refused."""
+
+from __future__ import annotations
+
+import gc
+import os
+
+import pytest
+
+from pam_rt.runtime.rt import RtError, apply_rt, revert_rt
+from pam_rt.settings import RtSettings
+
+
+def test_refusals_are_reported_as_degraded_not_fatal():
+    policy0 = os.sched_getscheduler(0)
+    aff0 = os.sched_getaffinity(0)
+    rep = apply_rt(RtSettings(priority=0, cpu=4095, mlock=False, gc_freeze=False),
+                   announce=False)
+    try:
+        assert rep.degraded
+        assert any("affinity" in r for r in rep.reasons)
+        assert "DEGRADED" in rep.summary()
+        assert not rep.fifo
+    finally:
+        revert_rt(rep)
+    assert os.sched_getscheduler(0) == policy0
+    assert os.sched_getaffinity(0) == aff0
+
+
+def test_lock_required_makes_a_refusal_fatal():
+    with pytest.raises(RtError, match="lock_required"):
+        apply_rt(RtSettings(priority=0, cpu=4095, mlock=False, gc_freeze=False,
+                            lock_required=True), announce=False)
+
+
+def test_gc_freeze_and_revert():
+    assert gc.isenabled()
+    rep = apply_rt(RtSettings(priority=0, cpu=None, mlock=False, gc_freeze=True),
+                   announce=False)
+    try:
+        assert rep.gc_frozen and not gc.isenabled() and gc.get_freeze_count() > 0
+    finally:
+        revert_rt(rep)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_fifo_when_allowed_and_reverted(capsys):
+    policy0 = os.sched_getscheduler(0)
+    rep = apply_rt(RtSettings(priority=10, cpu=None, mlock=False, gc_freeze=False))
+    try:
+        if rep.fifo:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+            assert os.sched_getparam(0).sched_priority == 10
+        else:  # an unprivileged machine: refused, said so on stderr
+            assert rep.degraded and any("SCHED_FIFO" in r for r in rep.reasons)
+            assert "DEGRADED" in capsys.readouterr().err
+    finally:
+        revert_rt(rep)
+    assert os.sched_getscheduler(0) == policy0
