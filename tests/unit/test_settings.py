@@ -1,0 +1,69 @@
+"""Top-level settings schema and config/sim.yaml."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pam_rt import REPO_ROOT
+from pam_rt.config import ConfigError, from_mapping
+from pam_rt.settings import Settings, load_settings
+
+SIM = REPO_ROOT / "config" / "sim.yaml"
+
+
+def test_sim_yaml_loads_complete_with_absolute_paths():
+    s = load_settings(SIM)
+    assert s.loop.rate_hz == 1000.0 and s.period_s == pytest.approx(1e-3)
+    assert s.hal.backend == "sim" and s.hal.sim.clock == "realtime"
+    assert Path(s.calibration_dir).is_absolute() and Path(s.calibration_dir).is_dir()
+    assert Path(s.control.controller).is_absolute() and Path(s.control.controller).exists()
+    assert 0.0 <= s.safety.angle_min_rad < s.safety.angle_max_rad <= math.pi / 2
+    # every key of the file is stated (complete and commented, not left to defaults)
+    raw = yaml.safe_load(SIM.read_text())
+    assert set(raw) == {"calibration_dir", "loop", "rt", "safety", "control", "hal", "daemon"}
+
+
+def _data():
+    return yaml.safe_load(SIM.read_text())
+
+
+@pytest.mark.parametrize(
+    "edit, key, reason",
+    [
+        (lambda d: d["hal"].update(backend="daqmx"), "hal", "hal.daqmx section is missing"),
+        (lambda d: d["hal"].update(backend="usb"), "hal.backend", "must be one of"),
+        (lambda d: d["safety"].update(angle_max_rad=1.6), "safety.angle_max_rad", "<= 1.5708"),
+        (lambda d: d["safety"].update(angle_min_rad=1.0, angle_max_rad=0.5), "safety",
+         "angle_min_rad must be < angle_max_rad"),
+        (lambda d: d["loop"].update(rate_hz=0), "loop.rate_hz", ">= 10"),
+        (lambda d: d["loop"].update(overrun_budget=0), "loop.overrun_budget", ">= 1"),
+        (lambda d: d["loop"].update(late_policy="catch_up"), "loop.late_policy", "one of"),
+        (lambda d: d["rt"].update(priority=120), "rt.priority", "<= 99"),
+        (lambda d: d["rt"].update(prio=80), "rt.prio", "unknown key"),
+        (lambda d: d["safety"].update(pressure_max_bar=float("nan")), "safety.pressure_max_bar",
+         "finite"),
+    ],
+)
+def test_bad_settings_name_the_key(edit, key, reason):
+    d = _data()
+    edit(d)
+    with pytest.raises(ConfigError) as ei:
+        from_mapping(d, Settings, source="sim.yaml")
+    assert ei.value.key == key
+    assert reason in ei.value.reason
+    assert str(ei.value).startswith(f"sim.yaml: {key}: ")
+
+
+def test_defaults_are_a_valid_configuration():
+    s = Settings()
+    assert s.hal.backend == "sim" and s.hal.sim is not None
+    assert s.rt.lock_required is False and s.loop.late_policy == "skip"
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="file not found"):
+        load_settings(tmp_path / "nope.yaml")
