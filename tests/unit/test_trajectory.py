@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pam_rt import REPO_ROOT
 from pam_rt.config import ConfigError
@@ -167,3 +169,40 @@ def test_ramp_and_hold():
     assert Trajectory.ramp(0.4, 0.4, 0.3).sample(5.0) == (0.4, 0.0, 0.0)
     with pytest.raises(ValueError):
         Trajectory.ramp(0.4, 0.1, 0.0)
+
+_angle = st.floats(0.05, 1.45)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    start=_angle,
+    now=st.floats(0.0, 1.5),
+    steps=st.lists(
+        st.tuples(_angle, st.none() | st.floats(0.0, 3.0), st.none() | st.floats(0.2, 3.0)),
+        max_size=6,
+    ),
+    dwell=st.floats(0.0, 3.0),
+    trans=st.floats(0.2, 3.0),
+)
+def test_any_accepted_trajectory_respects_its_limits(start, now, steps, dwell, trans):
+    lim = TrajectoryLimits()
+    data = {"name": "h", "kind": "steps", "start": start, "dwell_s": dwell,
+            "transition_s": trans,
+            "steps": [{"angle": a, "dwell_s": d, "transition_s": t} for a, d, t in steps]}
+    try:
+        sp = trajectory_from_mapping(data, lim)
+        tr = Trajectory.build(sp, now, lim)
+    except TrajectoryError:
+        return
+    lo = min([now, start] + [a for a, _, _ in steps])
+    hi = max([now, start] + [a for a, _, _ in steps])
+    ts = np.linspace(-0.5, tr.duration_s + 0.5, 4001)
+    vals = np.array([tr.sample(t) for t in ts])
+    assert np.all(vals[:, 0] >= lo - 1e-12) and np.all(vals[:, 0] <= hi + 1e-12)
+    assert np.all(np.abs(vals[:, 1]) <= lim.max_velocity_rad_s * (1 + 1e-9))
+    assert np.all(np.abs(vals[:, 2]) <= lim.max_accel_rad_s2 * (1 + 1e-9))
+    for s in tr.segments:  # continuous at every joint
+        assert tr.sample(s.t0)[0] == pytest.approx(s.angle_from, abs=1e-12)
+        assert tr.sample(s.t1)[0] == pytest.approx(s.angle_to, abs=1e-12)
+    back = Trajectory.from_array(tr.to_array())
+    assert back.segments == tr.segments
