@@ -178,7 +178,9 @@ def make_feedforward(
         if nominal is None:
             if model_set is None:
                 raise ControllerError(source, "", "feedforward 'nominal' needs a nominal model")
-            nominal = midrange(model_set)
+            nm = getattr(model_set, "nominal", None)
+            # The model set's stated nominal (what the design used), else its midrange.
+            nominal = (nm.j, nm.c, nm.k) if nm is not None else midrange(model_set)
         return NominalFeedforward(*nominal)
     if mode == "scheduled":
         if model_set is None:

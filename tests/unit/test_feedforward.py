@@ -26,7 +26,10 @@ def test_nominal_is_the_model_inverse():
     assert ff.u_ff_dot == pytest.approx(0.045 * -2.0 + 2.5 * 0.5)
     j, c, k = midrange(MS)
     assert (j, c, k) == pytest.approx((0.00295, 0.04445, 2.56375))
-    assert make_feedforward("nominal", model_set=MS).k == pytest.approx(2.56375)
+    # The model set states its nominal (the paper's rounded k); without one: midrange.
+    assert make_feedforward("nominal", model_set=MS).k == pytest.approx(2.5638)
+    bare = dataclasses.replace(MS, nominal=None)
+    assert make_feedforward("nominal", model_set=bare).k == pytest.approx(2.56375)
     assert make_feedforward("none").eval(1.0, 1.0, 1.0) == 0.0
 
 
