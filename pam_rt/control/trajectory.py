@@ -41,6 +41,7 @@ from typing import Literal
 
 import numpy as np
 
+from pam_rt import config as _config
 from pam_rt.config import ConfigError, from_mapping, load, spec
 from pam_rt.control.settings import ControlSettings, TrajectoryLimits
 
@@ -222,9 +223,15 @@ def load_trajectory_text(
 ) -> TrajectorySpec:
     """Validate trajectory YAML received as text (the daemon gets it over its socket).
 
-    YAML is parsed by :mod:`pam_rt.config` only; as that module reads files, the text is
-    written to a private temporary file first. Errors name ``source``.
+    YAML is parsed by :mod:`pam_rt.config` only: with its ``loads(text, schema,
+    source=...)`` when it has one, else the text goes through a private temporary file
+    (``config.load`` reads files). Errors name ``source``.
     """
+    loads = getattr(_config, "loads", None)
+    if loads is not None:
+        sp = loads(text, TrajectorySpec, source=source)
+        validate_spec(sp, limits, source)
+        return sp
     fd, tmp = tempfile.mkstemp(prefix="pam_rt_traj_", suffix=".yaml")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
