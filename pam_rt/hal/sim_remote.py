@@ -141,6 +141,9 @@ class RemoteSimHal(Hal):
         self.safe_on_open = safe_on_open
         self._map: _Mapping | None = None
         self._buf = None
+        self._vp = self._va = math.nan
+        #: Reads that found the twin mid-update and returned its previous sample.
+        self.unstable_reads = 0
         self.f: np.ndarray | None = None
         self.i: np.ndarray | None = None
         self._hb = -1
@@ -211,13 +214,18 @@ class RemoteSimHal(Hal):
                 f"twin process stopped responding (no update for {now - self._hb_t:.3f} s)",
                 code=TWIN_STALE_CODE,
             )
-        for _ in range(1000):
+        for _ in range(3):
             if not s1 & 1 and _unpack_q(buf, _OFF_SEQ)[0] == s1:
-                out[AI_PRESSURE] = vp
-                out[AI_ANGLE] = va
-                return
+                self._vp = vp
+                self._va = va
+                break
             ready, hb, s1, vp, va = _unpack_head(buf, _OFF_READY)
-        raise HalFault("twin sensor block never stable", code=TWIN_STALE_CODE)
+        else:
+            # the twin was preempted mid-update: use its previous sample (<= one twin
+            # step old) rather than wait; a twin that stays stuck is caught as stale above
+            self.unstable_reads += 1
+        out[AI_PRESSURE] = self._vp
+        out[AI_ANGLE] = self._va
 
     def _consume_error(self, word: int, what: str) -> None:
         i = self.i
