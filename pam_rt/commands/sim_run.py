@@ -53,6 +53,12 @@ def register(sub) -> None:
     p.add_argument(
         "--feedforward", choices=("none", "nominal", "scheduled"), help="(default: config)"
     )
+    p.add_argument(
+        "--hysteresis",
+        action="store_true",
+        help="with --feedforward scheduled: also cancel the muscle's hysteresis "
+        "(calibration/muscle.yaml Dahl element) along the reference",
+    )
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, Hz")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument(
@@ -106,6 +112,8 @@ def run(args) -> int:
         changes["outer"] = args.outer
     if args.feedforward:
         changes["feedforward"] = args.feedforward
+    if args.hysteresis:
+        changes["feedforward_hysteresis"] = True
     controller = args.controller or DEFAULT_CONTROLLER.format(rate=_rate_name(args.rate))
     changes["controller"] = str(resolve_path(controller))
     ctl = dataclasses.replace(ctl, **changes)
@@ -176,8 +184,9 @@ def run(args) -> int:
     if args.plot:
         from pam_rt.control.plot import PlotUnavailable, plot_run
 
+        hy = " + hysteresis" if ctl.feedforward_hysteresis else ""
         title = (
-            f"{spec.name}: outer {ctl.outer}, feedforward {ctl.feedforward}, "
+            f"{spec.name}: outer {ctl.outer}, feedforward {ctl.feedforward}{hy}, "
             f"{_rate_name(args.rate)} Hz"
         )
         try:
@@ -191,6 +200,7 @@ def run(args) -> int:
         "trajectory": spec.name,
         "outer": ctl.outer,
         "feedforward": ctl.feedforward,
+        "feedforward_hysteresis": ctl.feedforward_hysteresis,
         "controller": ctl.controller if ctl.outer == "hinf" else None,
         "rate_hz": args.rate,
         "seed": args.seed,
@@ -236,7 +246,8 @@ def _render(d: dict) -> None:
 
     head = (
         f"[bold]{d['trajectory']}[/]  outer [cyan]{d['outer']}[/]  feedforward "
-        f"[cyan]{d['feedforward']}[/]  {d['rate_hz']:g} Hz  seed {d['seed']}"
+        f"[cyan]{d['feedforward']}{' + hysteresis' if d['feedforward_hysteresis'] else ''}"
+        f"[/]  {d['rate_hz']:g} Hz  seed {d['seed']}"
     )
     pert = d["perturb"]
     if any(v != 1.0 for v in pert.values()):

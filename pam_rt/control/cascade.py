@@ -21,7 +21,7 @@ import numpy as np
 from pam_rt import REPO_ROOT
 from pam_rt.config import ConfigError
 from pam_rt.control.controller_file import ControllerFile, load_controller_file
-from pam_rt.control.feedforward import Feedforward, make_feedforward
+from pam_rt.control.feedforward import Feedforward, HysteresisCompensation, make_feedforward
 from pam_rt.control.hinf import ControllerError, HinfController
 from pam_rt.control.model_set import ModelSet, load_model_set
 from pam_rt.control.pid import PidController
@@ -102,8 +102,9 @@ class Cascade:
         nominal = None
         if controller is not None:
             nominal = (controller.nominal.j, controller.nominal.c, controller.nominal.k)
+        hyst = HysteresisCompensation(plant, self.period_s) if s.feedforward_hysteresis else None
         self.ff: Feedforward = make_feedforward(
-            ff_mode, nominal=nominal, model_set=model_set, source=ms_src
+            ff_mode, nominal=nominal, model_set=model_set, source=ms_src, hysteresis=hyst
         )
         self.velocity = VelocityEstimator(self.period_s, s.velocity_cutoff_hz, s.velocity_damping)
         self.inner = PressureController(plant, s.pressure_gain_per_s, s.flux_floor_bar)
@@ -126,6 +127,7 @@ class Cascade:
     def reset(self, theta: float, p_bar: float, omega: float = 0.0) -> None:
         """Bumpless start at the measured state: demand = measured p, reference = theta."""
         self.velocity.reset(theta, omega)
+        self.ff.reset()
         u_ff = self.ff.eval(theta, 0.0, 0.0)
         self.outer.reset(theta, theta, p_bar, u_ff)
         self.p_demand = self.outer.u

@@ -21,6 +21,17 @@ loop's p_d') from the reference r [rad], r' [rad/s], r'' [rad/s^2]:
   spread in k is mostly this known dependence on angle, so the static map takes it out
   of the feedback loop's hands.
 
+Optionally (``control.feedforward_hysteresis``, with ``scheduled``) the muscle's
+hysteresis is compensated along the reference: the Dahl element of calibration/
+muscle.yaml (the twin's function, driven by the reference's muscle-length rate
+L_r' = -r(theta_r) r') gives the force F_h the muscle adds, and
+
+    p_ff += -F_h / (dF/dp at kappa(r))
+
+The identified static map is taken at rest (F_h = 0); on a descent the element adds
+tension and on a climb it removes it, which the slow outer loop otherwise has to
+integrate away.
+
 p_ff' leaves out the terms in r''' (the cosine transitions' r'' steps at the joints, so
 r''' is impulsive there): nominal p_ff' = c r'' + k r', scheduled
 p_ff' = p_static'(r) r' + c(r) r''.
@@ -35,12 +46,16 @@ from scipy.interpolate import PchipInterpolator
 
 from pam_rt.control.hinf import ControllerError
 from pam_rt.control.model_set import ModelSet
+from pam_rt.twin.mechanism import contraction_m, moment_arm_m
+from pam_rt.twin.muscle import force_coeffs, hysteresis_rate_N_s
+from pam_rt.twin.params import PlantParams
 
 __all__ = [
     "Feedforward",
     "NoFeedforward",
     "NominalFeedforward",
     "ScheduledFeedforward",
+    "HysteresisCompensation",
     "make_feedforward",
     "midrange",
 ]
@@ -59,6 +74,9 @@ class Feedforward:
         self.u_ff = 0.0
         self.u_ff_dot = 0.0
         return 0.0
+
+    def reset(self) -> None:
+        """Forget internal state (bumpless start); stateless modes do nothing."""
 
 
 class NoFeedforward(Feedforward):
@@ -79,11 +97,49 @@ class NominalFeedforward(Feedforward):
         return u
 
 
+class HysteresisCompensation:
+    """Dahl hysteresis force along the reference and the pressure that cancels it.
+
+    ``step(r, rd, p_bar) -> (dp [bar], dp/dt [bar/s])``; state F_h [N], forward Euler
+    over ``period_s`` (sigma |L'| T / h is about 0.01 at 1 kHz: well inside stability).
+    """
+
+    def __init__(self, plant: PlantParams, period_s: float):
+        self.mech = plant.mechanism
+        mus = plant.muscle
+        self.fm = mus.force_map
+        self.hy = mus.hysteresis
+        self.kap_per_m = 100.0 / mus.nominal_length_m
+        self.T = float(period_s)
+        self.f_h = 0.0
+
+    def reset(self) -> None:
+        self.f_h = 0.0
+
+    def step(self, r: float, rd: float, p_bar: float) -> tuple[float, float]:
+        hy = self.hy
+        kappa = contraction_m(r, self.mech) * self.kap_per_m
+        ldot = -moment_arm_m(r, self.mech) * rd
+        sig = hy.sigma_h_N_per_m * max(0.0, 1.0 - hy.sigma_slope_per_pct * kappa)
+        rate = hysteresis_rate_N_s(self.f_h, ldot, p_bar, sig, hy.h0_N, hy.h_per_bar_N)
+        self.f_h += self.T * rate
+        dfdp = force_coeffs(kappa, self.fm)[1]
+        if dfdp <= 0.0:
+            return 0.0, 0.0
+        return -self.f_h / dfdp, -rate / dfdp
+
+
 class ScheduledFeedforward(Feedforward):
     mode = "scheduled"
 
-    def __init__(self, model_set: ModelSet, source: str = "<model set>"):
+    def __init__(
+        self,
+        model_set: ModelSet,
+        source: str = "<model set>",
+        hysteresis: HysteresisCompensation | None = None,
+    ):
         super().__init__()
+        self.hysteresis = hysteresis
         sm = model_set.static_map
         if sm is None:
             raise ControllerError(
@@ -147,9 +203,18 @@ class ScheduledFeedforward(Feedforward):
         ps, dps = self.static(r)
         j, c = self.local(r)
         u = ps + j * rdd + c * rd
+        du = dps * rd + c * rdd
+        if self.hysteresis is not None:
+            dp, ddp = self.hysteresis.step(r, rd, u)
+            u += dp
+            du += ddp
         self.u_ff = u
-        self.u_ff_dot = dps * rd + c * rdd
+        self.u_ff_dot = du
         return u
+
+    def reset(self) -> None:
+        if self.hysteresis is not None:
+            self.hysteresis.reset()
 
 
 def midrange(model_set: ModelSet) -> tuple[float, float, float]:
@@ -170,8 +235,16 @@ def make_feedforward(
     nominal: tuple[float, float, float] | None = None,
     model_set: ModelSet | None = None,
     source: str = "<model set>",
+    hysteresis: HysteresisCompensation | None = None,
 ) -> Feedforward:
-    """Build the feedforward ``mode``; ControllerError if its data is missing."""
+    """Build the feedforward ``mode``; ControllerError if its data is missing.
+
+    ``hysteresis`` (scheduled only) adds the muscle-hysteresis compensation.
+    """
+    if hysteresis is not None and mode != "scheduled":
+        raise ControllerError(
+            source, "", f"hysteresis compensation needs feedforward 'scheduled', not {mode!r}"
+        )
     if mode == "none":
         return NoFeedforward()
     if mode == "nominal":
@@ -185,5 +258,5 @@ def make_feedforward(
     if mode == "scheduled":
         if model_set is None:
             raise ControllerError(source, "", "feedforward 'scheduled' needs a model set")
-        return ScheduledFeedforward(model_set, source)
+        return ScheduledFeedforward(model_set, source, hysteresis)
     raise ControllerError(source, "feedforward", f"unknown feedforward mode {mode!r}")

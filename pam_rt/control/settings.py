@@ -60,6 +60,9 @@ class ControlSettings:
     model_set: str = "calibration/model_set.yaml"
     outer: Literal["hinf", "pid"] = "hinf"
     feedforward: Literal["none", "nominal", "scheduled"] = "none"
+    #: With feedforward "scheduled": also cancel the muscle's hysteresis force (the
+    #: Dahl element of calibration/muscle.yaml) along the reference.
+    feedforward_hysteresis: bool = False
     #: Pressure demand limits of the outer loop (anti-windup acts against these), bar gauge.
     pressure_min_bar: float = spec(default=0.0, ge=0.0)
     pressure_max_bar: float = spec(default=4.0, gt=0.0, le=6.0)

@@ -190,6 +190,7 @@ def run_sim(
         "valve_after_V": hal.last_written,
         "outer": settings.outer,
         "feedforward": settings.feedforward,
+        "feedforward_hysteresis": settings.feedforward_hysteresis,
         "controller": settings.controller if settings.outer == "hinf" else None,
         "rate_hz": rate_hz,
         "seed": seed,

@@ -73,3 +73,32 @@ def test_scheduled_without_static_map_is_a_clear_error():
         make_feedforward("scheduled")
     with pytest.raises(ControllerError, match="unknown feedforward"):
         make_feedforward("magic", model_set=MS)
+
+
+def test_hysteresis_compensation_sign_and_saturation():
+    from pam_rt.control.feedforward import HysteresisCompensation
+    from pam_rt.twin.params import load_plant
+
+    plant = load_plant(REPO_ROOT / "calibration")
+    hc = HysteresisCompensation(plant, 1e-3)
+    assert hc.step(0.7, 0.0, 1.0) == (0.0, 0.0)  # at rest from reset: nothing
+    # Climbing (muscle shortening): the element takes tension away -> more pressure,
+    # saturating at h = h0 + h_per_bar * p over dF/dp.
+    for _ in range(2000):
+        dp, _ = hc.step(0.7, 0.5, 1.0)
+    hy = plant.muscle.hysteresis
+    assert hc.f_h == pytest.approx(-(hy.h0_N + hy.h_per_bar_N * 1.0), rel=1e-3)
+    assert dp > 0.0
+    for _ in range(2000):  # descending: the sign flips
+        dp, _ = hc.step(0.7, -0.5, 1.0)
+    assert dp < 0.0 and hc.f_h > 0.0
+    hc.reset()
+    assert hc.f_h == 0.0
+    ff = make_feedforward("scheduled", model_set=MS, hysteresis=HysteresisCompensation(plant, 1e-3))
+    plain = make_feedforward("scheduled", model_set=MS)
+    for _ in range(500):
+        a = ff.eval(0.7, 0.5, 0.0)
+        b = plain.eval(0.7, 0.5, 0.0)
+    assert a > b
+    with pytest.raises(ControllerError, match="needs feedforward 'scheduled'"):
+        make_feedforward("nominal", model_set=MS, hysteresis=HysteresisCompensation(plant, 1e-3))

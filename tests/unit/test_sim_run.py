@@ -128,3 +128,15 @@ def test_cli_corners_reports_every_plant_corner(capsys):
     rc = main(["sim-run", "--trajectory", SHORT, "--corners", "--perturb", "force=1.1",
                "--json"])
     assert rc == 1 and "exclude" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_hysteresis_compensation_tightens_the_paper_design_on_the_short_run(capsys):
+    out = {}
+    for extra in ([], ["--hysteresis"]):
+        rc = main(["sim-run", "--trajectory", SHORT, "--rate", "250", "--feedforward",
+                   "scheduled", *extra, "--json"])
+        assert rc == 0
+        d = json.loads(capsys.readouterr().out)
+        out[bool(extra)] = max(d["max_abs_error_climb"], d["max_abs_error_descent"])
+        assert d["feedforward_hysteresis"] is bool(extra)
+    assert out[True] < 0.7 * out[False]
