@@ -632,7 +632,8 @@ class Manager:
 
     def _h_shutdown(self, args: dict[str, Any]) -> dict[str, Any]:
         self._no_args(args)
-        self._stop.set()
+        # Let this answer reach the client before the server closes its connections.
+        threading.Timer(0.1, self._stop.set).start()
         return {"message": "shutting down"}
 
     def _h_sim_fault(self, args: dict[str, Any]) -> dict[str, Any]:

@@ -41,14 +41,17 @@ class Notifier:
         """Send ``KEY=value`` lines, e.g. ``notify(READY=1, STATUS="holding")``.
 
         Returns whether a datagram was sent; never raises (systemd going away must not
-        take the daemon down).
+        take the daemon down) and never blocks: a receiver whose queue is full (a datagram
+        socket queues only a few messages) loses this message instead of stalling the
+        manager's drain loop.
         """
         if self._addr is None:
             return False
         msg = "\n".join(f"{k}={_one_line(v)}" for k, v in fields.items()).encode()
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                self._sock = socket.socket(
+                    socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
             self._sock.sendto(msg, self._addr)
             return True
         except OSError:

@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -53,8 +54,12 @@ class Daemon:
         self.notify_path = tmp / "notify.sock"
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.notify.bind(str(self.notify_path))
-        self.notify.setblocking(False)
+        self.notify.settimeout(0.2)
         self.messages: list[str] = []
+        # systemd reads its notify socket all the time; so must we (the queue is short)
+        self._closing = threading.Event()
+        self._reader = threading.Thread(target=self._read_notify, daemon=True)
+        self._reader.start()
         self.prefix = f"pamrt_hil_{os.getpid()}_{abs(hash(str(tmp))) % 10**8}"
         self.proc: subprocess.Popen | None = None
 
@@ -77,12 +82,16 @@ class Daemon:
             time.sleep(0.05)
         return self
 
-    def poll_notify(self) -> str:
-        while True:
+    def _read_notify(self) -> None:
+        while not self._closing.is_set():
             try:
                 self.messages.append(self.notify.recv(4096).decode())
-            except BlockingIOError:
-                break
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+    def poll_notify(self) -> str:
         return "\n".join(self.messages)
 
     def log(self) -> str:
@@ -132,6 +141,9 @@ class Daemon:
             except ProcessLookupError:
                 pass
         self._log.close()
+        time.sleep(0.3)  # let the reader pick up the last messages
+        self._closing.set()
+        self._reader.join(1)
         self.notify.close()
         for name in os.listdir("/dev/shm"):
             if name.startswith(self.prefix):

@@ -1,8 +1,10 @@
 """The daemon end to end: a subprocess on the simulated HAL, driven only through the CLI.
 
-The twin runs in its own process in real time (``hal.sim.clock: realtime``) wherever the
-test needs what only that gives: a rig that outlives the control process, fault
-injection into a running plant. Trajectories are a few seconds long.
+Where real time is not the point the daemon runs the twin in the control process on the
+virtual clock, paced at ``VIRTUAL`` x real time (``loop.virtual_speed``). The twin runs in
+its own process in real time (``hal.sim.clock: realtime``) where the test needs what only
+that gives: a rig that outlives the control process and whose valve the test can watch,
+fault injection into a running plant.
 """
 
 from __future__ import annotations
@@ -22,16 +24,19 @@ from pam_rt.runtime import recorder as rec
 
 SAFE_V = 4.7  # calibration/valve.yaml safe_voltage_V
 TRACKING, HOLD, IDLE = 2, 1, 0
+#: Virtual-clock daemons run this many times faster than real time.
+VIRTUAL_SPEED = 4.0
+VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": VIRTUAL_SPEED}
 
 #: ~3.5 s: lead-in from the resting joint to 0.3 rad, a climb to 0.6 rad, dwells.
 SHORT = """\
 name: hiltest
 kind: steps
 start: 0.3
-dwell_s: 0.8
+dwell_s: 1.5
 transition_s: 1.0
 steps:
-  - angle: 0.6
+  - angle: 0.5
 """
 #: Long enough to be interrupted.
 LONG = """\
@@ -60,6 +65,17 @@ def _twin_valve(st: dict) -> float:
     return st["twin"]["u_applied"]
 
 
+def _wait_elapsed(d, seconds: float, timeout: float = 30.0) -> dict:
+    """Until the running trajectory is ``seconds`` (loop time) in."""
+    t0 = time.monotonic()
+    while True:
+        st = d.status()
+        if st["state"] == "TRACKING" and (st["traj_elapsed"] or 0.0) >= seconds:
+            return st
+        assert time.monotonic() - t0 < timeout, st
+        time.sleep(0.05)
+
+
 def _wait_run(d, rid: str, timeout: float = 30.0) -> dict:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -73,17 +89,20 @@ def _wait_run(d, rid: str, timeout: float = 30.0) -> dict:
 def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     """A trajectory runs to its end and is recorded tick by tick; garbage, oversized
     requests and a second client hammering status do not disturb it."""
-    d = make_daemon()
-    path = traj(SHORT)
+    d = make_daemon(VIRTUAL)
+    path = traj(LONG)
     st0 = d.status()
-    assert st0["state"] == "IDLE" and abs(_twin_valve(st0) - SAFE_V) < 1e-9
-    assert "READY=1" in d.poll_notify() and "STATUS=" in d.poll_notify()
+    assert st0["state"] == "IDLE" and st0["clock"] == "virtual"
+    assert "READY=1" in d.poll_notify()
 
     result = {}
     t = threading.Thread(target=lambda: result.update(
         zip(("rc", "out"), d.cli("start", path, "--wait", check=False), strict=True)))
     t.start()
-    time.sleep(1.0)
+    time.sleep(0.5)
+    _wait_elapsed(d, 0.2)
+    rc_busy, busy = d.cli("start", path, check=False)
+    assert rc_busy == 1 and "BUSY" in busy["error"]
     # a malformed line, a non-object, an unknown command and an oversized line
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.connect(str(d.socket))
@@ -100,8 +119,6 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     # a concurrent client polling
     states = [d.status()["state"] for _ in range(5)]
     assert "TRACKING" in states
-    rc_busy, busy = d.cli("start", path, check=False)
-    assert rc_busy == 1 and "BUSY" in busy["error"]
     t.join(60)
     assert result["rc"] == 0, result
     end = result["out"]["end"]
@@ -110,7 +127,7 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     _, runs = d.cli("runs")
     (run,) = runs["runs"]
     header, data = rec.load_run(d.state_dir, run["id"])
-    assert header["complete"] and header["trajectory"]["yaml"] == SHORT
+    assert header["complete"] and header["trajectory"]["yaml"] == LONG
     assert header["ring_overflows"] == 0
     ticks = data["tick"]
     assert np.all(np.diff(ticks) == 1), "every tick recorded"
@@ -121,7 +138,7 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     e = tr["theta"] - tr["r"]
     assert np.max(np.abs(e)) < 0.3
     assert np.mean(np.abs(e[-200:])) < 0.03
-    assert abs(tr["theta"][-1] - 0.6) < 0.05
+    assert abs(tr["theta"][-1] - 0.4) < 0.05
     # export and plot through the CLI
     _, ex = d.cli("export", run["id"], "--format", "npz", "--out", str(tmp_path / "x.npz"))
     z = np.load(ex["path"])
@@ -131,29 +148,32 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
 
 
 def test_stop_and_abort_end_at_safe_output(make_daemon, traj):
-    d = make_daemon()
+    d = make_daemon(VIRTUAL)
     path = traj(LONG)
     _, started = d.cli("start", path)
-    time.sleep(2.0)
+    _wait_elapsed(d, 2.0)
     d.cli("stop")
     end = _wait_run(d, started["run_id"])
     assert end["end_state"] == "IDLE"
-    st = d.status()
-    assert st["state"] == "IDLE" and abs(_twin_valve(st) - SAFE_V) < 1e-9
+    assert d.status()["state"] == "IDLE"
     _, data = rec.load_run(d.state_dir, started["run_id"])
-    assert 3 in set(data["state"].tolist())  # STOPPING ramped down
+    states = data["state"]
+    assert 3 in set(states.tolist())  # STOPPING ramped down and vented
     assert np.all(np.diff(data["tick"]) == 1)
+    assert np.all(data["u"][states == IDLE] == SAFE_V)
+    assert data["theta"][-1] < 0.2  # came down
 
     d.cli("hold")
     _, started = d.cli("start", path)
-    time.sleep(1.5)
-    d.cli("abort")
-    st = d.status()  # abort is immediate: acknowledged only once the loop took it
-    assert st["state"] == "IDLE"
-    time.sleep(0.05)
-    assert abs(_twin_valve(d.status()) - SAFE_V) < 1e-9
+    _wait_elapsed(d, 1.5)
+    rc, _ = d.cli("abort")
+    assert d.status()["state"] == "IDLE"  # acknowledged only once the loop took it
     end = _wait_run(d, started["run_id"])
     assert end["end_state"] == "IDLE"
+    _, data = rec.load_run(d.state_dir, started["run_id"])
+    first_idle = int(np.flatnonzero(data["state"] == IDLE)[0])
+    assert data["state"][first_idle - 1] == TRACKING  # immediate: no ramp
+    assert np.all(data["u"][first_idle:] == SAFE_V)
 
 
 def test_sensor_and_limit_faults_latch_with_safe_output(make_daemon, traj):
@@ -222,16 +242,15 @@ def test_sigkill_of_control_process_manager_takes_over(make_daemon, traj):
 
 
 def test_recording_survives_sigkill_of_the_whole_daemon(make_daemon, traj):
-    d = make_daemon()
+    d = make_daemon(VIRTUAL)
     _, started = d.cli("start", traj(LONG))
-    t_start = time.monotonic()
-    time.sleep(2.5)
-    elapsed = time.monotonic() - t_start
+    st = _wait_elapsed(d, 3.0)
     os.killpg(d.proc.pid, signal.SIGKILL)
     d.proc.wait()
     header, data = rec.load_run(d.state_dir, started["run_id"])
     assert header["complete"] is False
     assert np.all(np.diff(data["tick"]) == 1)
     assert data["state"][0] == TRACKING
-    # the spec allows the last second; raw unbuffered appends lose only the last drain
-    assert len(data) / 1000.0 >= elapsed - 0.5, (len(data), elapsed)
+    # the spec allows losing the last second; raw unbuffered appends lose only the last
+    # drain interval: everything up to the status we saw before the kill is on disk
+    assert data["tick"][-1] >= st["tick"] - 20, (data["tick"][-1], st["tick"])

@@ -56,3 +56,16 @@ def test_watchdog_pid_for_another_process_disables():
 def test_send_failure_does_not_raise(tmp_path):
     n = Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "gone")})
     assert n.ready() is False
+
+
+def test_full_receiver_queue_never_blocks(tmp_path):
+    path = str(tmp_path / "notify")
+    s = _listener(path)  # never read: the queue fills after a few datagrams
+    n = Notifier(env={"NOTIFY_SOCKET": path})
+    import time
+
+    t0 = time.monotonic()
+    results = [n.status(f"msg {i}") for i in range(500)]
+    assert time.monotonic() - t0 < 2.0
+    assert results[0] is True and results[-1] is False
+    s.close()
