@@ -135,7 +135,9 @@ def test_bad_requests(daemon):
         for cmd, kw, code in [("fly", {}, "UNKNOWN_COMMAND"), ("hold", {"angle_rad": 9.0},
                               "NOT_ALLOWED"), ("hold", {"angle_rad": "up"}, "BAD_REQUEST"),
                               ("stop", {"x": 1}, "BAD_REQUEST"),
-                              ("export", {"run": "nope"}, "NOT_FOUND")]:
+                              ("export", {"run": "nope"}, "NOT_FOUND"),
+                              ("sim-fault", {"name": "valve_stuck"}, "NOT_ALLOWED"),
+                              ("sim-fault", {"name": 3}, "BAD_REQUEST")]:
             with pytest.raises(DaemonError) as e:
                 c.request(cmd, **kw)
             assert e.value.code == code, (cmd, e.value.message)
@@ -194,3 +196,14 @@ def test_shutdown_request(daemon):
     with Client(daemon.sock) as c:
         c.request("shutdown")
     assert daemon.wait(10) == 0
+
+
+def test_journal_priority_prefix(monkeypatch, capsys):
+    from pam_rt.daemon import Journal
+
+    monkeypatch.setenv("JOURNAL_STREAM", "8:1234")
+    Journal()(3, "control process died")
+    monkeypatch.delenv("JOURNAL_STREAM")
+    Journal()(4, "hello")
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["<3>control process died", "pam-rt daemon [warning] hello"]
