@@ -36,6 +36,7 @@ import uuid
 import numpy as np
 
 from pam_rt.calibration import SensorCalibration
+from pam_rt.control.trajectory import Trajectory  # imported here, not in the tick
 from pam_rt.hal.base import AI_ANGLE, AI_PRESSURE, N_AI, Hal, HalError, HalFault
 from pam_rt.runtime.loop import FixedRateExecutor, MonotonicClock, TimingStats, VirtualClock
 from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt
@@ -369,8 +370,6 @@ class ControlLoop:
         mbx.ack(seq, code, msg)
 
     def _decode_trajectory(self):
-        from pam_rt.control.trajectory import Trajectory
-
         mbx = self.shm.mailbox
         try:
             traj = Trajectory.from_array(mbx.payload[: mbx.payload_len])

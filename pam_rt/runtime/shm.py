@@ -64,8 +64,10 @@ __all__ = [
 #: Number of controller states carried in each telemetry record.
 N_CTRL_STATES = 8
 
-#: One tick of telemetry. Times in s, angles in rad, pressures in bar gauge, valve in V,
-#: timing in us. ``state``/``fault`` are :class:`pam_rt.runtime.supervisor.State` /
+#: One tick of telemetry. Times in s, angles in rad (omega: estimated velocity, rad/s),
+#: pressures in bar gauge (p_demand: outer-loop demand; u_ff: feedforward pressure, bar),
+#: u: valve voltage in V, timing in us; p_demand/omega/u_ff/x are NaN while open loop.
+#: ``state``/``fault`` are :class:`pam_rt.runtime.supervisor.State` /
 #: ``Fault`` codes; ``flags`` bit 0 = outer loop saturated (anti-windup active), bit 1 =
 #: overrun this tick. ``v_p``/``v_theta`` are the raw transducer volts.
 TELEMETRY_DTYPE = np.dtype(
