@@ -207,3 +207,49 @@ def test_journal_priority_prefix(monkeypatch, capsys):
     Journal()(4, "hello")
     err = capsys.readouterr().err.splitlines()
     assert err == ["<3>control process died", "pam-rt daemon [warning] hello"]
+
+
+def _settings(tmp_path, text):
+    from pam_rt.settings import load_settings
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(textwrap.dedent(text))
+    return cfg, load_settings(cfg)
+
+
+def test_control_process_failing_at_startup_is_a_clear_exit_1(tmp_path, capsys):
+    from pam_rt.daemon import Manager
+
+    cfg, st = _settings(tmp_path, """\
+        hal: {backend: sim, sim: {clock: virtual}}
+        daemon: {start_timeout_s: 5.0}
+    """)
+    prefix = f"pamrt_ut_fail_{os.getpid()}"
+    m = Manager(cfg, st, socket_path=tmp_path / "s.sock", state_dir=tmp_path / "st",
+                shm_prefix=prefix, control_argv=[sys.executable, "-c", "raise SystemExit(1)"])
+    assert m.run() == 1
+    err = capsys.readouterr().err
+    assert "exited with code 1 before its loop started" in err
+    assert not (tmp_path / "s.sock").exists()
+    assert not any(p.startswith(prefix) for p in os.listdir("/dev/shm"))
+
+
+def test_rig_fallback_uses_a_fresh_daqmx_output_task(tmp_path, monkeypatch):
+    import pam_rt.hal.daqmx as daqmx
+    from pam_rt.daemon import Manager
+
+    calls = []
+    monkeypatch.setattr(daqmx, "open_safe_output", lambda s, v: calls.append((s, v)))
+    cfg, st = _settings(tmp_path, "hal: {backend: daqmx, daqmx: {}}\n")
+    m = Manager(cfg, st, socket_path=tmp_path / "s.sock", state_dir=tmp_path / "st")
+    ok, what = m._safe_output_fallback()
+    assert ok and "fallback DAQmx" in what
+    (settings, valve), = calls
+    assert settings is st.hal.daqmx and valve.safe_voltage_V == 4.7
+
+    def boom(s, v):
+        raise daqmx.HalError("device gone", -201003)
+
+    monkeypatch.setattr(daqmx, "open_safe_output", boom)
+    ok, what = m._safe_output_fallback()
+    assert not ok and "device gone" in what
