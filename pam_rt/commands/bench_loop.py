@@ -75,6 +75,7 @@ def _drain_main(name: str, interval_s: float, stop, conn) -> None:
     gaps = 0
     last = -1
     max_batch = 0
+    overrun_ticks: list[int] = []
     while True:
         stopping = stop.is_set()
         while True:
@@ -86,12 +87,16 @@ def _drain_main(name: str, interval_s: float, stop, conn) -> None:
                 gaps += 1
             gaps += int(np.count_nonzero(np.diff(ticks) != 1))
             last = int(ticks[k - 1])
+            if len(overrun_ticks) < 50:
+                late = ticks[(buf["flags"][:k] & 2) != 0]
+                overrun_ticks.extend(int(x) for x in late[: 50 - len(overrun_ticks)])
             n += k
             max_batch = max(max_batch, k)
         if stopping:
             break
         time.sleep(interval_s)
-    conn.send({"records": n, "gaps": gaps, "overflows": ring.overflows, "max_batch": max_batch})
+    conn.send({"records": n, "gaps": gaps, "overflows": ring.overflows, "max_batch": max_batch,
+               "overrun_ticks": overrun_ticks})
     conn.close()
     ring.close()
 
@@ -217,6 +222,8 @@ def run(args) -> int:
             "gaps": None if drained is None else drained["gaps"],
             "max_batch": None if drained is None else drained["max_batch"],
         },
+        #: ticks flagged as overrun in the telemetry (first 50): where the misses happened
+        "overrun_ticks": None if drained is None else drained["overrun_ticks"],
         "lateness_p99_ratio": ratio,
         "histogram_lateness_us": buckets(st.lateness),
         "histogram_exec_us": buckets(st.exec),
