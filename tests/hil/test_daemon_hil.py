@@ -232,6 +232,12 @@ def test_sigkill_of_control_process_manager_takes_over(make_daemon, traj):
     time.sleep(0.05)
     assert _twin_valve(d.status()) == pytest.approx(SAFE_V)
     assert "CONTROL_PROCESS_DIED" in d.log()
+    # the watchdog is fed only while the loop ticks: systemd would restart the service
+    fed = d.poll_notify().count("WATCHDOG=1")
+    assert fed >= 1
+    time.sleep(2.5)  # WATCHDOG_USEC = 2 s: at least two keep-alives would be due
+    assert d.poll_notify().count("WATCHDOG=1") == fed
+    assert "STATUS=FAULT CONTROL_PROCESS_DIED" in d.poll_notify()
     end = _wait_run(d, started["run_id"])
     assert end["end_state"] == "FAULT"
     rc, out = d.cli("hold", check=False)
