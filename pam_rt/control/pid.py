@@ -15,9 +15,11 @@ C = (j s^2 + c s + k)/(lambda s), i.e. ki = k/lambda, kp = c/lambda, kd = j/lamb
 inner loop's lag limits lambda to about 0.2 s, which gives ki ~ 13, kp ~ 0.2, kd ~ 0.015.
 The cancellation is inexact (k varies by +-46 % with angle), so kp was raised to 2 for
 stiffness against that variation and kd to 0.05 for damping of the lightly-damped
-pendulum mode, then checked on the twin's paper trajectory (sim-run --outer pid) for
-no overshoot and no oscillation at both ends of the range. N = 60 rad/s keeps the
-velocity-noise gain kd N at 3 bar/rad.
+pendulum mode, then checked on the twin's paper trajectory (sim-run --outer pid
+--corners) for no oscillation at both ends of the range and across the +-20 % plant
+corners: 1 kHz, no feedforward: steady states within 0.15 %, largest error 0.11 rad,
+overshoot 1 mrad; with the scheduled feedforward 0.014 rad. N = 60 rad/s keeps the
+noise gain kd N at 3 bar/rad.
 
 Bumpless start: the integrator is set so the first demand equals the measured pressure.
 """
