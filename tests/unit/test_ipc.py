@@ -185,3 +185,46 @@ def test_resolve_socket_path(monkeypatch, tmp_path):
     assert resolve_socket_path("/c.sock", "/x/y.sock").as_posix() == "/c.sock"
     monkeypatch.delenv("RUNTIME_DIRECTORY")
     assert resolve_socket_path().as_posix() == "/run/pam-rt/pam-rt.sock"
+
+
+@pytest.mark.skipif(os.getuid() != 0, reason="needs root to connect as another user")
+def test_real_peer_credentials_of_another_user(tmp_path):
+    """A client running as 'nobody' is rejected by SO_PEERCRED (not only by file modes)."""
+    import pwd
+    import tempfile
+
+    nobody = pwd.getpwnam("nobody")
+    d = tempfile.mkdtemp(prefix="pamrt-ipc-")
+    os.chmod(d, 0o777)
+    logs = []
+    srv = IpcServer(os.path.join(d, "s.sock"), lambda c, a, p: {"uid": p.uid},
+                    policy=AccessPolicy(allowed_users=(), allowed_groups=()),
+                    log=lambda p, m: logs.append(m))
+    srv.start()
+    os.chmod(srv.path, 0o666)  # let the file modes pass, so the peer check is what decides
+    r, w = os.pipe()
+    try:
+        pid = os.fork()
+        if pid == 0:  # child: become nobody, ask, report the answer through the pipe
+            try:
+                os.setgroups([])
+                os.setgid(nobody.pw_gid)
+                os.setuid(nobody.pw_uid)
+                c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                c.settimeout(5)
+                c.connect(str(srv.path))
+                c.sendall(b'{"id":1,"cmd":"status"}\n')
+                os.write(w, c.recv(4096))
+            finally:
+                os._exit(0)
+        os.close(w)
+        os.waitpid(pid, 0)
+        answer = json.loads(os.read(r, 4096))
+        assert answer["error"]["code"] == "PERMISSION_DENIED"
+        assert any(f"uid={nobody.pw_uid}(nobody)" in m and "REJECTED" in m for m in logs)
+        # root is always served
+        assert Client(srv.path).request("status") == {"uid": 0}
+    finally:
+        os.close(r)
+        srv.close()
+        os.rmdir(d)
