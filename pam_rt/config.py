@@ -37,6 +37,8 @@ __all__ = [
     "spec",
     "load",
     "load_raw",
+    "loads",
+    "loads_raw",
     "from_mapping",
     "to_mapping",
     "dump",
@@ -109,6 +111,12 @@ def load_raw(path: str | Path) -> Any:
         raise ConfigError(str(path), "", f"cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(str(path), "", "not UTF-8 text") from None
+    return loads_raw(text, source=str(path))
+
+
+def loads_raw(text: str, *, source: str = "<memory>") -> Any:
+    """Parse YAML text (e.g. received over the daemon's socket); errors name ``source``."""
+    path = source
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -126,6 +134,11 @@ def load(path: str | Path, schema: type[T]) -> T:
     Raises :class:`ConfigError` naming the file, key path and reason.
     """
     return from_mapping(load_raw(path), schema, source=str(path))
+
+
+def loads(text: str, schema: type[T], *, source: str = "<memory>") -> T:
+    """Load YAML text into ``schema``; errors name ``source`` as if it were the file."""
+    return from_mapping(loads_raw(text, source=source), schema, source=source)
 
 
 def from_mapping(data: Any, schema: type[T], *, source: str = "<memory>") -> T:

@@ -33,8 +33,6 @@ allocates nothing but the returned floats, and :meth:`Trajectory.to_array` /
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -223,25 +221,9 @@ def load_trajectory_text(
 ) -> TrajectorySpec:
     """Validate trajectory YAML received as text (the daemon gets it over its socket).
 
-    YAML is parsed by :mod:`pam_rt.config` only: with its ``loads(text, schema,
-    source=...)`` when it has one, else the text goes through a private temporary file
-    (``config.load`` reads files). Errors name ``source``.
+    Errors name ``source``.
     """
-    loads = getattr(_config, "loads", None)
-    if loads is not None:
-        sp = loads(text, TrajectorySpec, source=source)
-        validate_spec(sp, limits, source)
-        return sp
-    fd, tmp = tempfile.mkstemp(prefix="pam_rt_traj_", suffix=".yaml")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        try:
-            sp = load(tmp, TrajectorySpec)
-        except ConfigError as exc:
-            raise ConfigError(source, exc.key, exc.reason) from None
-    finally:
-        os.unlink(tmp)
+    sp = _config.loads(text, TrajectorySpec, source=source)
     validate_spec(sp, limits, source)
     return sp
 
