@@ -1,0 +1,54 @@
+# pam_rt controller (format pam_rt.controller/1): Glover-McFarlane LSDP design, written by pam-rt synth.
+# Regenerate with:
+#   pam-rt synth --model-set calibration/model_set.yaml --M 1 --w0 10 --A 0 --rate 1000 --factor 1.1 --out config/controllers/fast_M1_w10_1000hz.yaml
+# Model set: calibration/model_set.yaml (sha256:6b7076c4faaccf614b4cc5c7a0126f04c1a86ee6c97f4e127346f01c01b4f424)
+# W1 = ((1/M) s + w0)/(s + A) = ((1/1) s + 10)/(s + 0), W2 = 1; gamma = 1.1 gamma_min.
+# epsilon_max = 0.748131, gamma_min = 1.336664, gamma = 1.470330, achieved margin 0.6855.
+# Sign convention (feedback: positive): e = y - r [rad], us = Ks e (ks_discrete, Tustin at
+# sample_time_s), u = W1 us + u_ff [bar gauge]; W1 runs explicitly (forward Euler, Hanus
+# anti-windup). K = W1 Ks W2 with u = K e; negative-feedback form C = -K.
+# Do not edit by hand: the numbers belong together.
+format: pam_rt.controller/1
+name: fast_M1_w10_1000hz
+feedback: positive
+sample_time_s: 0.001
+w1: {M: 1.0, w0: 10.0, A: 0.0}
+ks_continuous:
+  A:
+  - [-36.93571369175632, 1.0, 0.0]
+  - [-1238.89155800736, -19.326864464625867, 2263.3877341501484]
+  - [-6.032902494328361, -0.012514250170646307, -3.3230061842570637]
+  B:
+  - [-36.93571369175632]
+  - [-319.62115987848824]
+  - [-5.88485481984819]
+  C:
+  - [0.14804767448017123, 0.012514250170646307, 3.3230061842570637]
+  D:
+  - [-0.0]
+ks_discrete:
+  A:
+  - [0.9631395019156537, 0.0009721683949038964, 0.001098372061700136]
+  - [-1.2110375889587337, 0.9802445233021374, 2.2373132793982524]
+  - [-0.005904326927786145, -1.5297719041598923e-05, 0.9966652222245089]
+  B:
+  - [-0.03641357396491568]
+  - [-0.3006818887804479]
+  - [-0.005763557476490175]
+  C:
+  - [0.12793144784478966, 0.012437184109371835, 3.3315458954304975]
+  D:
+  - [-0.014153045230348169]
+  method: tustin
+epsilon_max: 0.7481311974706617
+gamma_min: 1.3366639479557534
+gamma: 1.4703303427513288
+factor: 1.1
+margin: 0.6854587983471685
+model_set: {path: calibration/model_set.yaml, hash: 'sha256:6b7076c4faaccf614b4cc5c7a0126f04c1a86ee6c97f4e127346f01c01b4f424'}
+nominal: {j: 0.00295, c: 0.0445, k: 2.5638}
+relative: {j: 0.2542372881355933, c: 0.2382022471910112, k: 0.45990326858569314}
+w2: 1.0
+created: '2026-12-14T19:59:05+00:00'
+generated_by: pam-rt synth --model-set calibration/model_set.yaml --M 1 --w0 10 --A 0 --rate 1000 --factor
+  1.1 --out config/controllers/fast_M1_w10_1000hz.yaml

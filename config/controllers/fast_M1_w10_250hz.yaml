@@ -1,0 +1,54 @@
+# pam_rt controller (format pam_rt.controller/1): Glover-McFarlane LSDP design, written by pam-rt synth.
+# Regenerate with:
+#   pam-rt synth --model-set calibration/model_set.yaml --M 1 --w0 10 --A 0 --rate 250 --factor 1.1 --out config/controllers/fast_M1_w10_250hz.yaml
+# Model set: calibration/model_set.yaml (sha256:6b7076c4faaccf614b4cc5c7a0126f04c1a86ee6c97f4e127346f01c01b4f424)
+# W1 = ((1/M) s + w0)/(s + A) = ((1/1) s + 10)/(s + 0), W2 = 1; gamma = 1.1 gamma_min.
+# epsilon_max = 0.748131, gamma_min = 1.336664, gamma = 1.470330, achieved margin 0.6855.
+# Sign convention (feedback: positive): e = y - r [rad], us = Ks e (ks_discrete, Tustin at
+# sample_time_s), u = W1 us + u_ff [bar gauge]; W1 runs explicitly (forward Euler, Hanus
+# anti-windup). K = W1 Ks W2 with u = K e; negative-feedback form C = -K.
+# Do not edit by hand: the numbers belong together.
+format: pam_rt.controller/1
+name: fast_M1_w10_250hz
+feedback: positive
+sample_time_s: 0.004
+w1: {M: 1.0, w0: 10.0, A: 0.0}
+ks_continuous:
+  A:
+  - [-36.93571369175632, 1.0, 0.0]
+  - [-1238.89155800736, -19.326864464625867, 2263.3877341501484]
+  - [-6.032902494328361, -0.012514250170646307, -3.3230061842570637]
+  B:
+  - [-36.93571369175632]
+  - [-319.62115987848824]
+  - [-5.88485481984819]
+  C:
+  - [0.14804767448017123, 0.012514250170646307, 3.3230061842570637]
+  D:
+  - [-0.0]
+ks_discrete:
+  A:
+  - [0.8540036608112783, 0.003569626195463619, 0.016052213085916086]
+  - [-4.519221195167358, 0.9166597888740634, 8.619006489618428]
+  - [-0.022109993996808363, -9.044046528593689e-05, 0.9863890302566355]
+  B:
+  - [-0.13942868281533624]
+  - [-0.9928119330414041]
+  - [-0.021688111928784254]
+  C:
+  - [0.07222730953137087, 0.01210675036076889, 3.3555099640671653]
+  D:
+  - [-0.05256805960666825]
+  method: tustin
+epsilon_max: 0.7481311974706617
+gamma_min: 1.3366639479557534
+gamma: 1.4703303427513288
+factor: 1.1
+margin: 0.6854587983471685
+model_set: {path: calibration/model_set.yaml, hash: 'sha256:6b7076c4faaccf614b4cc5c7a0126f04c1a86ee6c97f4e127346f01c01b4f424'}
+nominal: {j: 0.00295, c: 0.0445, k: 2.5638}
+relative: {j: 0.2542372881355933, c: 0.2382022471910112, k: 0.45990326858569314}
+w2: 1.0
+created: '2026-12-14T19:59:07+00:00'
+generated_by: pam-rt synth --model-set calibration/model_set.yaml --M 1 --w0 10 --A 0 --rate 250 --factor
+  1.1 --out config/controllers/fast_M1_w10_250hz.yaml
