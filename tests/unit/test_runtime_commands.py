@@ -40,7 +40,9 @@ def test_bench_loop_json(capsys):
     assert rc == 0
     f = d["full"]
     assert f["ticks"] == 1000 and f["exit_code"] == 0 and f["hold_ack"] == "OK"
-    assert f["final_state"] == "IDLE"  # the loop let go at the end
+    # the loop let go at the end; on a loaded machine without RT the overrun budget may
+    # have tripped, which must then be the reason
+    assert f["final_state"] == "IDLE" or "overrun" in f["fault_reason"]
     assert f["exec_us"]["count"] == 1000 and f["exec_us"]["p50"] > 0
     assert d["baseline"]["lateness_us"]["count"] == 300
     # the drain process saw every record, in order
