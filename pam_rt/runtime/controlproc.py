@@ -167,8 +167,6 @@ class ControlLoop:
         self._pid = os.getpid()
         self._wall0 = time.time()
         self._mono0 = time.monotonic()
-        self._st_f = shm.status.f8
-        self._st_i = shm.status.i8
         self._status_tick = 0
         self._ring_high = (shm.ring.capacity * 3) // 4
 
@@ -249,9 +247,9 @@ class ControlLoop:
             self._handle(cmd, t, theta)
         state = sup.state
         if state != self._last_state or sup.fault_count != self._last_fault_count:
-            if sup.fault_count != self._last_fault_count:
-                self.shm.status.set_text("fault_reason", sup.fault_reason)
-                self._last_fault_count = sup.fault_count
+            # transitions only: the reason text (set, or cleared by RESET) goes with them
+            self.shm.status.set_text("fault_reason", sup.fault_reason)
+            self._last_fault_count = sup.fault_count
             self._last_state = state
             self._publish_status(t)
         else:

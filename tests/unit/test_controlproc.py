@@ -171,6 +171,8 @@ def test_reset_clears_a_fault_and_hold_resumes(shm):
     rec = shm.ring.drain()
     assert rec["state"][5] == State.FAULT and rec["state"][15] == State.FAULT
     assert rec["state"][25] == State.IDLE and rec["state"][-1] == State.HOLD
+    st = shm.status.read()
+    assert st["fault"] == Fault.NONE and st["fault_reason"] == ""  # cleared with the fault
 
 
 class ExplodingCascade:
