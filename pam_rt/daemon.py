@@ -220,11 +220,21 @@ class Manager:
         """The twin process (plays the rig), and the manager's own handle on its valve."""
         from pam_rt.runtime import simproc
 
-        self.twin = subprocess.Popen(simproc.command(self.config_path, self.prefix))
+        self.twin = subprocess.Popen(simproc.command(self.config_path, self.prefix,
+                                                     self.settings.daemon.twin_substep_us))
         self.log(6, f"twin process started (pid {self.twin.pid})")
-        self._twin_hal = simproc.attach_remote(
-            self.config_path, self.prefix, timeout_s=self.settings.daemon.start_timeout_s,
-            settings=self.settings, safe_on_open=False)
+        deadline = time.monotonic() + self.settings.daemon.start_timeout_s
+        while True:
+            try:
+                self._twin_hal = simproc.attach_remote(
+                    self.config_path, self.prefix, timeout_s=max(deadline - time.monotonic(), 0.1),
+                    settings=self.settings, safe_on_open=False)
+                return
+            except ValueError:
+                # The segment exists but is not sized yet (shm_open before ftruncate).
+                if time.monotonic() > deadline or self.twin.poll() is not None:
+                    raise
+                time.sleep(0.01)
 
     def _start_control(self) -> None:
         self.control = subprocess.Popen(self._control_command())
@@ -715,7 +725,8 @@ class Manager:
             now = time.monotonic()
             if wd is not None and now >= next_wd:
                 tick = self.shm.status.read().get("tick", -1) if self.shm else -1
-                if tick != last_tick:  # only while the loop really ticks
+                # only while the loop really ticks (a dead loop's last ticks do not count)
+                if tick != last_tick and self._latched is None:
                     self.notifier.watchdog()
                     last_tick = tick
                 next_wd = now + wd

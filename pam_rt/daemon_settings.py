@@ -29,5 +29,8 @@ class DaemonSettings:
     start_timeout_s: float = spec(default=20.0, gt=0.0, le=300.0)
     #: On shutdown, how long to wait for the control process to exit before killing it, s.
     shutdown_timeout_s: float = spec(default=5.0, gt=0.0, le=60.0)
+    #: Inner step of the twin process (hal.sim.clock realtime), us; None = its default
+    #: (250 us). Larger steps cost the twin less CPU on a loaded machine (tests).
+    twin_substep_us: float | None = spec(default=None, ge=50.0, le=2000.0)
     #: sd_notify STATUS= refresh interval, s.
     notify_status_interval_s: float = spec(default=1.0, gt=0.0, le=60.0)
