@@ -268,7 +268,9 @@ class ControlLoop:
         ex = self.ex
         st = self.stats
         ring = self.shm.ring
-        flags = FLAG_OVERRUN if (ex.overrun or ex.missed) else 0
+        now = self.clock.now()
+        # this tick missed a deadline: it skipped slots, or is already past the next one
+        flags = FLAG_OVERRUN if (ex.missed or now > ex.next) else 0
         if sup.closed_loop:
             if casc.saturated:
                 flags |= FLAG_SATURATED
@@ -280,7 +282,7 @@ class ControlLoop:
         _pack_head(ring.stage_buf, 0, ex.tick, t, sup.state, sup.fault_code, flags,
                    sup.r, sup.rd, sup.rdd, theta, om, p, pd, self.u, uff, v_p, v_a)
         _pack_tail(ring.stage_buf, TLM_TAIL_OFFSET, st.lateness.last,
-                   (self.clock.now() - ex.wake) * 1e6, st.period.last)
+                   (now - ex.wake) * 1e6, st.period.last)
         ring.commit()
 
     def _publish_status(self, t: float) -> None:

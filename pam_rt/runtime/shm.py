@@ -69,7 +69,8 @@ N_CTRL_STATES = 8
 #: u: valve voltage in V, timing in us; p_demand/omega/u_ff/x are NaN while open loop.
 #: ``state``/``fault`` are :class:`pam_rt.runtime.supervisor.State` /
 #: ``Fault`` codes; ``flags`` bit 0 = outer loop saturated (anti-windup active), bit 1 =
-#: overrun this tick. ``v_p``/``v_theta`` are the raw transducer volts.
+#: this tick missed a deadline (skipped slots, or past the next deadline when published).
+#: ``v_p``/``v_theta`` are the raw transducer volts.
 TELEMETRY_DTYPE = np.dtype(
     [
         ("tick", "<i8"),

@@ -249,3 +249,47 @@ def test_unexpected_crash_in_the_loop_writes_safe_and_exits_2(shm, monkeypatch):
     assert hal.recent_writes(4)[0] != SAFE  # it was controlling before the crash
     st = shm.status.read()
     assert st["state"] == State.FAULT and "shared memory gone" in st["fault_reason"]
+
+
+class SlowCascade:
+    """The real cascade, but each step takes 1.5 periods of (virtual) time from step 1500."""
+
+    def __init__(self, clock):
+        from pam_rt.control.cascade import Cascade
+
+        self.inner = Cascade(PLANT, SETTINGS.control, SETTINGS.period_s)
+        self.clock = clock
+        self.n = 0
+        self.u = SAFE
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def step(self, r, rd, rdd, theta, p):
+        self.n += 1
+        if self.n > 1500:
+            self.clock.advance(1.5e-3)
+        self.u = self.inner.step(r, rd, rdd, theta, p)
+        return self.u
+
+
+def test_overrun_budget_is_a_fault_with_safe_output(shm):
+    from pam_rt.runtime.controlproc import ControlLoop
+    from pam_rt.runtime.loop import VirtualClock
+
+    hal = sim_hal(theta0=0.4)
+    hal.open()
+    clock = VirtualClock()
+    loop = ControlLoop(SETTINGS, PLANT, hal, shm, clock, cascade=SlowCascade(clock))
+    shm.mailbox.post(Cmd.HOLD, [float("nan")])
+    assert loop.run(ticks=1600) == EXIT_OK
+    hal.close()
+    rec = shm.ring.drain()
+    assert loop.sup.fault_code == Fault.OVERRUN
+    k = int(np.argmax(rec["state"] == State.FAULT))
+    budget = SETTINGS.loop.overrun_budget
+    # the first slow tick is #1500 (after the 1 s grace); the budget-th consecutive one trips
+    assert 1500 + budget - 1 <= rec["tick"][k] <= 1500 + budget + 1
+    assert np.all(rec["u"][k:] == SAFE) and rec["u"][k - 1] != SAFE
+    assert np.all(rec["flags"][k - budget: k] & 2)
+    assert hal.recent_writes(1) == [SAFE]
