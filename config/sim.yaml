@@ -22,6 +22,7 @@ rt:
                                   # process then keeps off it (measured: fewer overruns)
   mlock: true                     # mlockall(MCL_CURRENT|MCL_FUTURE)
   gc_freeze: true                 # gc.freeze() + gc.disable() before the loop
+  cpu_dma_latency_us: 0           # hold /dev/cpu_dma_latency at 0 us (null = leave it)
   lock_required: false            # false: run degraded (and say so) when the OS refuses
 
 safety:

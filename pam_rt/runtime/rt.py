@@ -16,6 +16,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import sys
 from dataclasses import dataclass, field
 
@@ -28,6 +29,9 @@ _MCL_FUTURE = 2
 _PR_SET_TIMERSLACK = 29
 #: Timer slack for the loop thread, ns (the kernel default is 50 us; FIFO ignores it).
 _TIMERSLACK_NS = 1
+#: PM QoS device: while held open with a value written, CPUs stay out of idle states
+#: whose exit latency exceeds it.
+_DMA_LATENCY_DEV = "/dev/cpu_dma_latency"
 
 
 class RtError(RuntimeError):
@@ -45,10 +49,13 @@ class RtReport:
     mlock: bool = False
     affinity: list[int] | None = None
     gc_frozen: bool = False
+    #: /dev/cpu_dma_latency held at this value (us), None if not.
+    dma_latency_us: int | None = None
     #: For revert_rt.
     _old_policy: int | None = None
     _old_param: int = 0
     _old_affinity: set[int] | None = None
+    _dma_fd: int | None = None
 
     def summary(self) -> str:
         parts = [
@@ -56,6 +63,8 @@ class RtReport:
             "mlockall" if self.mlock else "memory not locked",
             f"CPU {','.join(map(str, self.affinity))}" if self.affinity else "any CPU",
         ]
+        if self.dma_latency_us is not None:
+            parts.append(f"cpu_dma_latency {self.dma_latency_us} us")
         s = ", ".join(parts)
         if self.degraded:
             s += " -- DEGRADED: " + "; ".join(self.reasons)
@@ -70,6 +79,7 @@ class RtReport:
             "mlock": self.mlock,
             "affinity": self.affinity,
             "gc_frozen": self.gc_frozen,
+            "dma_latency_us": self.dma_latency_us,
         }
 
 
@@ -128,6 +138,22 @@ def apply_rt(settings: RtSettings, *, announce: bool = True) -> RtReport:
                 "(raise LimitRTPRIO / ulimit -r)"
             )
 
+    if settings.cpu_dma_latency_us is not None:
+        # the request holds only while the file stays open: keep the fd for the run
+        try:
+            fd = os.open(_DMA_LATENCY_DEV, os.O_WRONLY)
+            try:
+                os.write(fd, struct.pack("<i", settings.cpu_dma_latency_us))
+            except OSError:
+                os.close(fd)
+                raise
+            rep._dma_fd = fd
+            rep.dma_latency_us = settings.cpu_dma_latency_us
+        except OSError as exc:
+            rep.reasons.append(
+                f"{_DMA_LATENCY_DEV} refused: {exc.strerror or exc} (udev rule in systemd/)"
+            )
+
     if settings.gc_freeze:
         gc.collect()
         gc.freeze()
@@ -163,6 +189,13 @@ def revert_rt(rep: RtReport) -> None:
             os.sched_setaffinity(0, rep._old_affinity)
         except OSError:
             pass
+    if rep._dma_fd is not None:
+        try:
+            os.close(rep._dma_fd)
+        except OSError:
+            pass
+        rep._dma_fd = None
+        rep.dma_latency_us = None
     if rep.gc_frozen:
         gc.enable()
         gc.unfreeze()

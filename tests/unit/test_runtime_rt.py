@@ -14,7 +14,8 @@ from pam_rt.settings import RtSettings
 def test_refusals_are_reported_as_degraded_not_fatal():
     policy0 = os.sched_getscheduler(0)
     aff0 = os.sched_getaffinity(0)
-    rep = apply_rt(RtSettings(priority=0, cpu=4095, mlock=False, gc_freeze=False),
+    rep = apply_rt(RtSettings(priority=0, cpu=4095, mlock=False, gc_freeze=False,
+                   cpu_dma_latency_us=None),
                    announce=False)
     try:
         assert rep.degraded
@@ -30,12 +31,13 @@ def test_refusals_are_reported_as_degraded_not_fatal():
 def test_lock_required_makes_a_refusal_fatal():
     with pytest.raises(RtError, match="lock_required"):
         apply_rt(RtSettings(priority=0, cpu=4095, mlock=False, gc_freeze=False,
-                            lock_required=True), announce=False)
+                            cpu_dma_latency_us=None, lock_required=True), announce=False)
 
 
 def test_gc_freeze_and_revert():
     assert gc.isenabled()
-    rep = apply_rt(RtSettings(priority=0, cpu=None, mlock=False, gc_freeze=True),
+    rep = apply_rt(RtSettings(priority=0, cpu=None, mlock=False, gc_freeze=True,
+                   cpu_dma_latency_us=None),
                    announce=False)
     try:
         assert rep.gc_frozen and not gc.isenabled() and gc.get_freeze_count() > 0
@@ -46,7 +48,8 @@ def test_gc_freeze_and_revert():
 
 def test_fifo_when_allowed_and_reverted(capsys):
     policy0 = os.sched_getscheduler(0)
-    rep = apply_rt(RtSettings(priority=10, cpu=None, mlock=False, gc_freeze=False))
+    rep = apply_rt(RtSettings(priority=10, cpu=None, mlock=False, gc_freeze=False,
+                   cpu_dma_latency_us=None))
     try:
         if rep.fifo:
             assert os.sched_getscheduler(0) == os.SCHED_FIFO
@@ -57,3 +60,18 @@ def test_fifo_when_allowed_and_reverted(capsys):
     finally:
         revert_rt(rep)
     assert os.sched_getscheduler(0) == policy0
+
+
+def test_cpu_dma_latency_is_held_while_applied():
+    rep = apply_rt(RtSettings(priority=0, cpu=None, mlock=False, gc_freeze=False,
+                              cpu_dma_latency_us=0), announce=False)
+    try:
+        if rep.dma_latency_us is not None:
+            assert rep.dma_latency_us == 0 and not rep.degraded
+            fd = rep._dma_fd
+            assert os.readlink(f"/proc/self/fd/{fd}") == "/dev/cpu_dma_latency"
+        else:
+            assert rep.degraded and "/dev/cpu_dma_latency" in rep.reasons[0]
+    finally:
+        revert_rt(rep)
+    assert rep._dma_fd is None
