@@ -695,7 +695,8 @@ class Manager:
             self._wait_ticking()
             self.server = IpcServer(self.socket_path, self.handle,
                                     policy=AccessPolicy(ds.allowed_users, ds.allowed_groups),
-                                    max_message_bytes=ds.max_message_bytes, log=self.log)
+                                    max_message_bytes=ds.max_message_bytes,
+                                    max_clients=ds.max_clients, log=self.log)
             self.server.start()
             self.notifier.ready(status=self._status_line())
             self.log(6, f"ready: socket {self.socket_path}, runs in {self.state_dir}, "

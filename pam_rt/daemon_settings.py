@@ -18,6 +18,8 @@ class DaemonSettings:
     allowed_groups: tuple[str, ...] = ("pam-rt",)
     #: Largest request line accepted, bytes.
     max_message_bytes: int = spec(default=65536, ge=256, le=16 * 1024 * 1024)
+    #: Clients served at once (one thread each); more are answered BUSY.
+    max_clients: int = spec(default=64, ge=1, le=4096)
     #: The manager drains the telemetry ring into the recorder this often, s.
     drain_interval_s: float = spec(default=0.02, gt=0.0, le=1.0)
     #: A run keeps recording this long after the loop left TRACKING/STOPPING, so the end

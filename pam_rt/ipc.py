@@ -72,6 +72,8 @@ DEFAULT_MAX_MESSAGE_BYTES = 65536
 CLIENT_MAX_RESPONSE_BYTES = 64 * 1024 * 1024
 #: Socket file permissions: owner and group read/write, nobody else.
 SOCKET_MODE = 0o660
+#: Connections served at once; one more is answered BUSY and closed (a thread each).
+DEFAULT_MAX_CLIENTS = 64
 
 _UCRED = struct.Struct("3i")  # struct ucred {pid_t pid; uid_t uid; gid_t gid;}
 
@@ -229,9 +231,11 @@ class IpcServer:
         *,
         policy: AccessPolicy | None = None,
         max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
+        max_clients: int = DEFAULT_MAX_CLIENTS,
         log: Callable[[int, str], None] | None = None,
     ):
         self.path = Path(path)
+        self._max_clients = int(max_clients)
         self._handler = handler
         self._policy = policy or AccessPolicy()
         self._limit = int(max_message_bytes)
@@ -308,6 +312,18 @@ class IpcServer:
             except OSError:
                 if self._closing.is_set():
                     return
+                continue
+            with self._lock:
+                full = len(self._conns) >= self._max_clients
+            if full:
+                try:
+                    conn.settimeout(0.5)
+                    self._send(conn, error_response(
+                        None, "BUSY", f"too many clients (limit {self._max_clients})"))
+                except OSError:
+                    pass
+                conn.close()
+                self._log(4, f"connection refused: {self._max_clients} clients already")
                 continue
             t = threading.Thread(target=self._serve, args=(conn,), name="ipc-conn", daemon=True)
             with self._lock:

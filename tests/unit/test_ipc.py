@@ -228,3 +228,20 @@ def test_real_peer_credentials_of_another_user(tmp_path):
         os.close(r)
         srv.close()
         os.rmdir(d)
+
+
+def test_client_limit(tmp_path):
+    srv = IpcServer(tmp_path / "l.sock", lambda c, a, p: {"ok": 1}, max_clients=2)
+    srv.start()
+    try:
+        a, b = Client(srv.path), Client(srv.path)
+        assert a.request("x") == {"ok": 1} and b.request("x") == {"ok": 1}
+        with pytest.raises(DaemonError) as e:
+            Client(srv.path).request("x")
+        assert e.value.code == "BUSY"
+        a.close()
+        time.sleep(0.1)
+        assert Client(srv.path).request("x") == {"ok": 1}  # a slot is free again
+        b.close()
+    finally:
+        srv.close()
