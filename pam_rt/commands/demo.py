@@ -183,11 +183,17 @@ def _demo(args: argparse.Namespace) -> int:
             if len(data) == 0:
                 raise CommandError("the run recorded no ticks")
             metrics = _metrics(header, data)
-            png = plot_recorded_run(state_dir, started["run_id"], out_dir / "demo.png")
+            try:
+                png: Path | None = plot_recorded_run(state_dir, started["run_id"],
+                                                     out_dir / "demo.png")
+                plot_error = None
+            except CommandError as exc:  # e.g. matplotlib missing: the rest still counts
+                png, plot_error = None, str(exc)
             csv = recorder.export_run(state_dir, started["run_id"], "csv", out_dir / "demo.csv")
             result = {
                 "run_id": started["run_id"], "end": final, "metrics": metrics,
-                "plot": str(png), "csv": str(csv), "n_ticks": int(len(data)),
+                "plot": str(png) if png else None, "plot_error": plot_error,
+                "csv": str(csv), "n_ticks": int(len(data)),
                 "timing": status["timing"], "overruns": status["overruns"],
                 "ring_overflows": status["ring_overflows"], "rt_degraded": status["rt_degraded"],
                 "rt_reasons": status["rt_reasons"],
@@ -196,6 +202,7 @@ def _demo(args: argparse.Namespace) -> int:
                 c.request("shutdown")
             rc = proc.wait(30)
             result["daemon_exit_code"] = rc
+            notify.poll()
             result["notify"] = [m for m in notify.messages if "READY" in m or "STOPPING" in m]
     finally:
         if proc is not None and proc.poll() is None:
@@ -205,6 +212,7 @@ def _demo(args: argparse.Namespace) -> int:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
         notify.close()
+        shutil.rmtree(run_dir, ignore_errors=True)
 
     def render() -> None:
         end = result["end"]
@@ -218,11 +226,10 @@ def _demo(args: argparse.Namespace) -> int:
                       f"ring overflows {result['ring_overflows']}"
                       + (f"  [yellow]RT degraded: {result['rt_reasons']}[/]"
                          if result["rt_degraded"] else ""))
-        console.print(f"plot: {result['plot']}\ndata: {result['csv']}")
+        console.print(f"plot: {result['plot'] or result['plot_error']}\ndata: {result['csv']}")
         console.print(f"daemon stopped (exit {result['daemon_exit_code']})")
 
     emit(args, result, render)
-    shutil.rmtree(run_dir, ignore_errors=True)
     if result.get("daemon_exit_code") != 0:
         return 1
     return 3 if result["end"].get("end_state") == "FAULT" else 0
