@@ -461,6 +461,9 @@ class Mailbox(_Base):
     Manager: ``seq = mbx.post(Cmd.START, traj.to_array())``, then
     ``code, message = mbx.wait_ack(seq, timeout_s)``.
 
+    Commands posted before the loop attached are not executed (they are acknowledged
+    REJECTED): post only after the loop runs (its status block shows its pid).
+
     Loop, once per tick: ``cmd = mbx.poll()`` -> ``None`` or a :class:`Cmd` value; the
     payload is ``mbx.payload[:mbx.payload_len]`` (a copy private to the loop, taken under
     the write lock so it is never torn); then ``mbx.ack(mbx.seq, code, message)``.
@@ -482,10 +485,14 @@ class Mailbox(_Base):
         self._payload_addr = self.payload.ctypes.data
         self.payload_len = 0
         self.seq = int(self._hdr[_M_SEQ])
-        # A command posted but not yet acknowledged is still pending for a new loop.
-        self._last_seen = int(self._hdr[_M_ACKSEQ])
+        self._last_seen = self.seq
         self._post_lock = threading.Lock()
         self._memmove = ctypes.memmove
+        if not seg.owner and self.seq > int(self._hdr[_M_ACKSEQ]):
+            # Left by a previous loop that died before acknowledging it: a new loop must
+            # not act on a stale command (a START from minutes ago), but it answers it.
+            self.ack(self.seq, AckCode.REJECTED,
+                     "posted before this control process started; not executed")
 
     @classmethod
     def create(cls, name: str, payload_capacity: int = 16384) -> Mailbox:

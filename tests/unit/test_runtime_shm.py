@@ -112,8 +112,9 @@ def test_ring_lossy_concurrent_reader_accounts_for_every_record(prefix):
     ring.close()
 
 
-def _ack_loop(name, n):
+def _ack_loop(name, n, attached):
     mbx = Mailbox.attach(name, timeout_s=5.0)
+    attached.set()
     seen = 0
     while seen < n:
         cmd = mbx.poll()
@@ -130,8 +131,10 @@ def _ack_loop(name, n):
 def test_mailbox_post_poll_ack_across_processes(prefix):
     mbx = Mailbox.create(prefix + "_mbx", payload_capacity=4096)
     n = 50
-    p = CTX.Process(target=_ack_loop, args=(mbx.name, n))
+    attached = CTX.Event()
+    p = CTX.Process(target=_ack_loop, args=(mbx.name, n, attached))
     p.start()
+    assert attached.wait(10)
     for k in range(n):
         payload = np.full(1 + (k * 37) % 4000, float(k))
         seq = mbx.post(Cmd.START if k % 2 else Cmd.HOLD, payload)
@@ -162,6 +165,13 @@ def test_mailbox_poll_is_non_blocking_and_once(prefix):
     with pytest.raises(ValueError, match="exceeds the mailbox capacity"):
         mbx.post(Cmd.START, np.zeros(17))
     loop.close()
+    # a command left unacknowledged (the loop died) is not executed by the next loop
+    stale = mbx.post(Cmd.START, [1.0])
+    loop2 = Mailbox.attach(mbx.name)
+    assert loop2.poll() is None
+    code, msg = mbx.wait_ack(stale, 0.1)
+    assert code == AckCode.REJECTED and "before this control process started" in msg
+    loop2.close()
     mbx.close()
 
 
