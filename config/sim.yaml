@@ -15,6 +15,7 @@ loop:
   hist_bin_us: 1.0                # timing histogram bin width, us
   hist_bins: 5000                 # bins (5 ms range; the exact max is kept separately)
   status_every_ticks: 10          # status block refresh, ticks
+  virtual_speed: 1.0              # hal.sim.clock virtual only: x real time (0 = flat out)
 
 rt:
   priority: 80                    # SCHED_FIFO priority of the control process (0 = don't)
@@ -36,12 +37,29 @@ safety:
   stop_timeout_s: 15.0            # STOPPING unfinished after this long -> IDLE (safe) anyway
 
 control:
-  controller: config/controllers/paper_M8_1000hz.yaml
-  model_set: calibration/model_set.yaml
+  controller: config/controllers/paper_M8_1000hz.yaml  # H-inf LSDP controller (Ts = 1 ms)
+  model_set: calibration/model_set.yaml  # the paper's Table 3 (scheduled feedforward)
   outer: hinf                     # hinf | pid
   feedforward: none               # none | nominal | scheduled
+  feedforward_hysteresis: false   # scheduled only: also cancel the muscle's hysteresis force
   pressure_min_bar: 0.0           # outer-loop pressure demand limits (anti-windup), bar gauge
   pressure_max_bar: 4.0
+  pressure_gain_per_s: 40.0       # inner FL loop gain Kp (eq. 12), 1/s
+  flux_floor_bar: 0.02            # flow inversion floor near atmosphere, bar
+  velocity_cutoff_hz: 20.0        # angle-velocity estimator cut-off, Hz
+  velocity_damping: 0.8           # its damping ratio
+  pid:                            # outer PID baseline (outer: pid)
+    kp_bar_per_rad: 2.0
+    ki_bar_per_rad_s: 12.0
+    kd_bar_s_per_rad: 0.05
+    derivative_filter_rad_s: 60.0
+    tt_s: 0.1                     # anti-windup tracking time constant, s
+  trajectory:                     # what a trajectory may ask (checked by the manager)
+    angle_min_rad: 0.05
+    angle_max_rad: 1.45
+    max_velocity_rad_s: 2.0
+    max_accel_rad_s2: 10.0
+    max_duration_s: 600.0
 
 hal:
   backend: sim                    # sim | daqmx
@@ -52,10 +70,25 @@ hal:
     clock: realtime
     seed: 0                       # sensor noise seed
     initial_angle_rad: 0.0        # the joint starts hanging at the lower stop
+    max_substep_s: 0.001          # longest integrator substep, s
+    max_advance_s: 0.1            # realtime: most plant time one update may advance, s
+    perturb:                      # deviations of the simulated rig from its calibration
+      force_scale: 1.0            # x muscle force map
+      friction_scale: 1.0         # x viscous and Coulomb friction
+      valve_area_scale: 1.0       # x valve effective areas
+      supply_bar: null            # supply pressure override, bar gauge (null = valve.yaml)
 
 daemon:
   socket: ""                      # "" = $RUNTIME_DIRECTORY/pam-rt.sock, else /run/pam-rt/pam-rt.sock
   state_dir: ""                   # "" = $STATE_DIRECTORY, else /var/lib/pam-rt
-  allowed_users: []
+  allowed_users: []               # SO_PEERCRED peers allowed besides root and the daemon's user
   allowed_groups: [pam-rt]
-  max_message_bytes: 65536
+  max_message_bytes: 65536        # largest request line, bytes
+  max_clients: 64                 # clients served at once
+  drain_interval_s: 0.02          # telemetry ring -> recorder, s
+  run_tail_s: 0.25                # a run records this long after TRACKING/STOPPING ends, s
+  ack_timeout_s: 2.0              # mailbox acknowledgement timeout, s
+  start_timeout_s: 20.0           # control process start-up limit, s
+  shutdown_timeout_s: 5.0         # wait for the control process to exit, s
+  twin_substep_us: null           # twin process inner step, us (null = 250 us)
+  notify_status_interval_s: 1.0   # sd_notify STATUS= refresh, s
