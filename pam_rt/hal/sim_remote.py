@@ -214,7 +214,8 @@ class RemoteSimHal(Hal):
                 f"twin process stopped responding (no update for {now - self._hb_t:.3f} s)",
                 code=TWIN_STALE_CODE,
             )
-        for _ in range(3):
+        # a few tries; many only before the first sample (there is no previous one yet)
+        for _ in range(3 if self._vp == self._vp else 10000):
             if not s1 & 1 and _unpack_q(buf, _OFF_SEQ)[0] == s1:
                 self._vp = vp
                 self._va = va
