@@ -16,7 +16,7 @@ from pam_rt import REPO_ROOT
 from pam_rt.config import dump, to_mapping
 from pam_rt.runtime import simproc
 from pam_rt.runtime.shm import TELEMETRY_DTYPE, AckCode, Cmd, ShmSet
-from pam_rt.runtime.supervisor import State
+from pam_rt.runtime.supervisor import Fault, State
 from pam_rt.settings import load_settings
 from pam_rt.twin.params import load_plant
 
@@ -135,3 +135,21 @@ def test_shutdown_command_and_virtual_clock_process(rig, tmp_path):
     assert t_before > 0.1  # virtual time ran faster than the wall clock
     # the virtual-clock process drove its own in-process twin, not the twin process
     assert observer.commanded_voltage() == pytest.approx(SAFE)
+
+
+def test_a_controller_that_does_not_fit_refuses_to_start_with_safe_output(rig, tmp_path):
+    shm, observer, _, _ = rig
+    observer.write(6.0)  # something not safe on the valve before the control process
+    data = to_mapping(SETTINGS)
+    data["loop"]["rate_hz"] = 500.0  # the controller was designed for 1 kHz
+    cfg = tmp_path / "bad.yaml"
+    dump(data, cfg)
+    p = subprocess.Popen([sys.executable, "-m", "pam_rt.runtime.controlproc", "--config",
+                          str(cfg), "--shm-prefix", shm.prefix], stderr=subprocess.PIPE)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 1
+    assert b"cannot start" in err
+    assert observer.commanded_voltage() == pytest.approx(SAFE)  # safe at start-up anyway
+    st = shm.status.read()
+    assert st["state"] == State.FAULT and st["fault"] == Fault.STARTUP
+    assert "cannot start" in st["fault_reason"] and st["pid"] == p.pid
