@@ -36,6 +36,10 @@ __all__ = [
 ]
 
 
+#: Largest spin_us as a fraction of the loop period (see LoopSettings.__post_init__).
+SPIN_MAX_DUTY = 0.7
+
+
 @dataclass(frozen=True)
 class LoopSettings:
     """The fixed-rate executor and its timing policy."""
@@ -64,6 +68,17 @@ class LoopSettings:
     #: real time; 0 = as fast as the CPU allows. The loop then also waits for the
     #: manager to drain the telemetry ring rather than lose records.
     virtual_speed: float = spec(default=1.0, ge=0.0, le=1000.0)
+
+    def __post_init__(self) -> None:
+        period_us = 1e6 / self.rate_hz
+        if self.spin_us > SPIN_MAX_DUTY * period_us:
+            # a FIFO task busy more than sched_rt_runtime_us/sched_rt_period_us (95 %) of
+            # the time is throttled by the kernel for the rest of each second (measured:
+            # a 52 ms stall per second with spin_us 990 at 1 kHz)
+            raise ValueError(
+                f"spin_us must be <= {SPIN_MAX_DUTY:g} x the period ({period_us:g} us), got "
+                f"{self.spin_us:g}: a busier SCHED_FIFO loop is throttled by the kernel"
+            )
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,11 @@ def load_timing_settings(args):
     settings = load_settings(args.config)
     rate = args.rate if args.rate is not None else settings.loop.rate_hz
     spin = args.spin_us if args.spin_us is not None else settings.loop.spin_us
-    return settings, rate, spin
+    try:
+        loop = dataclasses.replace(settings.loop, rate_hz=rate, spin_us=spin)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    return dataclasses.replace(settings, loop=loop), rate, spin
 
 
 def phase_summary(ph: PhaseStats) -> dict:

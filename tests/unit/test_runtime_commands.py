@@ -28,6 +28,11 @@ def test_latency_rejects_bad_arguments(capsys):
     assert "--seconds" in json.loads(capsys.readouterr().out)["error"]
 
 
+def test_latency_refuses_a_spin_the_kernel_would_throttle(capsys):
+    assert main(["latency", "--seconds", "0.2", "--spin-us", "950", "--json"]) == 1
+    assert "throttled" in json.loads(capsys.readouterr().out)["error"]
+
+
 def test_latency_human_output(capsys):
     assert main(["latency", "--seconds", "0.2", "--no-rt"]) == 0
     out = capsys.readouterr().out
