@@ -182,6 +182,8 @@ class Manager:
         self._states = _state_names()
         self._faults = _fault_names()
         self._buf = np.zeros(8192, TELEMETRY_DTYPE)
+        self._drain_lock = threading.Lock()  # the ring has one reader: one drain at a time
+        self._respawn: threading.Event | None = None
         self.recorder_errors = 0
         self._controller_info = self._file_info(settings.control.controller)
 
@@ -220,8 +222,8 @@ class Manager:
         """The twin process (plays the rig), and the manager's own handle on its valve."""
         from pam_rt.runtime import simproc
 
-        self.twin = subprocess.Popen(simproc.command(self.config_path, self.prefix,
-                                                     self.settings.daemon.twin_substep_us))
+        self.twin = _spawn(simproc.command(self.config_path, self.prefix,
+                                           self.settings.daemon.twin_substep_us))
         self.log(6, f"twin process started (pid {self.twin.pid})")
         deadline = time.monotonic() + self.settings.daemon.start_timeout_s
         while True:
@@ -237,7 +239,8 @@ class Manager:
                 time.sleep(0.01)
 
     def _start_control(self) -> None:
-        self.control = subprocess.Popen(self._control_command())
+        """Spawn the control process. Main thread only (see :func:`_spawn`)."""
+        self.control = _spawn(self._control_command())
         self.log(6, f"control process started (pid {self.control.pid})")
 
     def _wait_ticking(self, version0: int = 0) -> None:
@@ -298,7 +301,10 @@ class Manager:
         """Move every pending telemetry record into the active run (if any)."""
         if self.shm is None:
             return
-        ring = self.shm.ring
+        with self._drain_lock:
+            self._drain_locked(self.shm.ring)
+
+    def _drain_locked(self, ring) -> None:
         while True:
             n = ring.read_into(self._buf)
             if n <= 0:
@@ -613,7 +619,11 @@ class Manager:
             if self._latched is not None:
                 self.log(5, "reset: starting a new control process")
                 v0 = self.shm.status.version
-                self._start_control()
+                done = threading.Event()
+                self._respawn = done  # the main thread spawns it (parent-death signal)
+                if not done.wait(self.settings.daemon.start_timeout_s):
+                    raise DaemonError("TIMEOUT", "the manager did not restart the control "
+                                                 "process")
                 self._latched = None
                 try:
                     self._wait_ticking(v0)
@@ -719,6 +729,10 @@ class Manager:
         last_tick = -1
         while not self._stop.is_set():
             self._stop.wait(ds.drain_interval_s)
+            respawn, self._respawn = self._respawn, None
+            if respawn is not None:
+                self._start_control()
+                respawn.set()
             self._drain()
             if self._latched is None and self.control is not None \
                     and self.control.poll() is not None:
@@ -789,6 +803,29 @@ class Manager:
                     v = fn() if callable(fn) else fn
                     return float(v)
         return None
+
+
+#: Runs in the child before exec: SIGTERM when the manager dies (even by SIGKILL), so the
+#: control process applies its safe output and exits instead of running unsupervised.
+_PDEATHSIG_EXEC = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    sys.exit(1)  # the manager is already gone\n"
+    "os.execv(sys.argv[2], sys.argv[2:])\n"
+)
+
+
+def _spawn(argv: list[str]) -> subprocess.Popen:
+    """Start a child of the manager in its own session, tied to the manager's life.
+
+    Own session: a Ctrl-C in the terminal reaches the manager only, which then stops the
+    children in order (loop first, safe output, then the twin). Parent-death signal: if the
+    manager is killed, the children get SIGTERM. The kernel sends it when the *thread*
+    that forked exits, hence children are spawned from the main thread only.
+    """
+    return subprocess.Popen([sys.executable, "-c", _PDEATHSIG_EXEC, str(os.getpid()), *argv],
+                            start_new_session=True)
 
 
 def _sha256(text: str) -> str:

@@ -81,6 +81,16 @@ def _wait_elapsed(d, seconds: float, timeout: float = 30.0) -> dict:
         time.sleep(0.05)
 
 
+def _reset(d) -> dict:
+    """``pam-rt reset``, then wait until the loop measures an angle again."""
+    d.cli("reset")
+    t0 = time.monotonic()
+    while (st := d.status())["angle_rad"] is None:
+        assert time.monotonic() - t0 < 10, st
+        time.sleep(0.05)
+    return st
+
+
 def _start_tracking(d, path: str, seconds: float) -> dict:
     """Start ``path`` and wait until it is ``seconds`` in; the ``start`` answer.
 
@@ -101,7 +111,7 @@ def _start_tracking(d, path: str, seconds: float) -> dict:
             assert time.monotonic() - t0 < 30, st
             time.sleep(0.05)
         _wait_run(d, started["run_id"])
-        d.cli("reset")
+        _reset(d)
     raise AssertionError(f"the twin process glitched {TWIN_ATTEMPTS} times:\n{d.log()}")
 
 
@@ -227,8 +237,7 @@ def test_sensor_and_limit_faults_latch_with_safe_output(make_daemon, traj):
         rc, out = d.cli("start", path, check=False)
         assert rc == 1 and "FAULTED" in out["error"]
         d.cli("sim-fault", "clear")
-        d.cli("reset")
-        assert d.status()["fault"] != expect
+        assert _reset(d)["fault"] != expect
 
 
 def test_sigterm_mid_trajectory_exits_0_with_safe_output(make_daemon, traj):

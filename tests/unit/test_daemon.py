@@ -253,3 +253,26 @@ def test_rig_fallback_uses_a_fresh_daqmx_output_task(tmp_path, monkeypatch):
     monkeypatch.setattr(daqmx, "open_safe_output", boom)
     ok, what = m._safe_output_fallback()
     assert not ok and "device gone" in what
+
+
+def test_children_stop_when_the_manager_is_killed(daemon):
+    with Client(daemon.sock) as c:
+        pid = c.request("status")["control_pid"]
+    daemon.kill()  # SIGKILL: no clean-up in the manager at all
+    daemon.wait(5)
+    t0 = time.monotonic()
+    while True:  # the parent-death signal makes the loop exit (on the rig: safe output)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        try:
+            if os.waitpid(pid, os.WNOHANG)[0] == pid:
+                break
+        except ChildProcessError:
+            pass
+        assert time.monotonic() - t0 < 5, "control process outlived the manager"
+        time.sleep(0.02)
+    for name in os.listdir("/dev/shm"):  # what the manager could not unlink
+        if name.startswith(daemon.prefix):
+            os.unlink(f"/dev/shm/{name}")
