@@ -142,6 +142,7 @@ class RemoteSimHal(Hal):
         self._map: _Mapping | None = None
         self._buf = None
         self._vp = self._va = math.nan
+        self._last_read = 0.0
         #: Reads that found the twin mid-update and returned its previous sample.
         self.unstable_reads = 0
         self.f: np.ndarray | None = None
@@ -206,7 +207,9 @@ class RemoteSimHal(Hal):
         if ready != 1:
             raise HalFault("twin process stopped", code=TWIN_STALE_CODE)
         now = self._mono()
-        if hb != self._hb:
+        if hb != self._hb or now - self._last_read > 0.5 * self.stale_s:
+            # (a reader that was itself stalled -- the whole machine froze -- restarts the
+            # watch instead of blaming the twin)
             self._hb = hb
             self._hb_t = now
         elif now - self._hb_t > self.stale_s:
@@ -214,6 +217,7 @@ class RemoteSimHal(Hal):
                 f"twin process stopped responding (no update for {now - self._hb_t:.3f} s)",
                 code=TWIN_STALE_CODE,
             )
+        self._last_read = now
         # a few tries; many only before the first sample (there is no previous one yet)
         for _ in range(3 if self._vp == self._vp else 10000):
             if not s1 & 1 and _unpack_q(buf, _OFF_SEQ)[0] == s1:
