@@ -162,6 +162,7 @@ def _demo(args: argparse.Namespace) -> int:
             proc = _start_daemon(config, run_dir, notify, log)
             _wait_ready(proc, notify, log_path)
             with Client(run_dir / "pam-rt.sock", timeout_s=30.0) as c:
+                _clear_startup_fault(c, quiet=args.json)
                 try:
                     started = c.request("start", trajectory=text, source=str(traj_path.resolve()))
                 except DaemonError as exc:
@@ -233,6 +234,26 @@ def _demo(args: argparse.Namespace) -> int:
     if result.get("daemon_exit_code") != 0:
         return 1
     return 3 if result["end"].get("end_state") == "FAULT" else 0
+
+
+def _clear_startup_fault(c: Client, quiet: bool) -> None:
+    """A FAULT latched before anything ran (e.g. a sensor glitch while the twin started):
+    say so, reset once, and wait until the loop measures an angle."""
+    st = c.request("status")
+    if st["state"] != "FAULT":
+        return
+    if not quiet:
+        console.print(f"[yellow]the loop latched {st['fault']} at start-up "
+                      f"({st.get('fault_reason')}); resetting[/]")
+    try:
+        c.request("reset")
+    except DaemonError as exc:
+        raise CommandError(f"{exc.code}: {exc.message}") from None
+    t0 = time.monotonic()
+    while c.request("status").get("angle_rad") is None:
+        if time.monotonic() - t0 > READY_TIMEOUT_S:
+            raise CommandError("the loop measures no angle after reset")
+        time.sleep(0.05)
 
 
 def _wait_plain(c: Client, started: dict[str, Any], quiet: bool) -> dict[str, Any]:
