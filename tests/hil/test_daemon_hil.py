@@ -214,6 +214,19 @@ def test_stop_and_abort_end_at_safe_output(make_daemon, traj):
     assert data["state"][first_idle - 1] == TRACKING  # immediate: no ramp
     assert np.all(data["u"][first_idle:] == SAFE_V)
 
+    # hold ANGLE ramps there and holds it closed-loop; reset-timing zeroes the maxima
+    d.cli("hold", "0.5")
+    t0 = time.monotonic()
+    while abs((st := d.status())["angle_rad"] - 0.5) > 0.03:
+        assert st["state"] == "HOLD" and time.monotonic() - t0 < 15, st
+        time.sleep(0.1)
+    before = st["timing"]["exec"]["max"]
+    d.cli("reset-timing")
+    time.sleep(0.2)
+    assert d.status()["timing"]["exec"]["max"] <= before
+    rc, out = d.cli("hold", "3.0", check=False)  # outside the soft limits: refused
+    assert rc == 1 and "NOT_ALLOWED" in out["error"] and d.status()["state"] == "HOLD"
+
 
 def test_sensor_and_limit_faults_latch_with_safe_output(make_daemon, traj):
     d = make_daemon(REALTIME)
