@@ -50,10 +50,14 @@ try:
 except ImportError:  # pragma: no cover - non-POSIX
     _posixshmem = None
 
-__all__ = ["RemoteSimHal", "twin_segment_name", "TwinLayout", "TWIN_STALE_CODE"]
+__all__ = ["RemoteSimHal", "twin_segment_name", "TwinLayout", "TWIN_STALE_CODE", "TWIN_STALE_S"]
 
 #: HalFault code when the twin process stops responding (as NI's "device lost").
 TWIN_STALE_CODE = -201003
+#: A twin whose loop has not advanced for this long is declared gone, s. Generous: on
+#: this 2-vCPU VM a vCPU was measured to stall 50-150 ms now and then (the twin then
+#: resumes and catches up); a dead twin is still caught within half a second.
+TWIN_STALE_S = 0.5
 
 
 def twin_segment_name(prefix: str) -> str:
@@ -128,7 +132,7 @@ class RemoteSimHal(Hal):
         v_min: float = 0.0,
         v_max: float = 10.0,
         *,
-        stale_s: float = 0.05,
+        stale_s: float = TWIN_STALE_S,
         attach_timeout_s: float = 10.0,
         safe_on_open: bool = True,
     ):

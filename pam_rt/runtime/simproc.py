@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from pam_rt.hal.sim import FAULT_NAMES, SimHal, SimSettings
-from pam_rt.hal.sim_remote import RemoteSimHal, TwinLayout, twin_segment_name
+from pam_rt.hal.sim_remote import TWIN_STALE_S, RemoteSimHal, TwinLayout, twin_segment_name
 from pam_rt.runtime.shm import _Segment
 from pam_rt.settings import Settings, load_settings
 from pam_rt.twin.params import load_plant
@@ -60,7 +60,7 @@ def attach_remote(
     *,
     settings: Settings | None = None,
     safe_on_open: bool = False,
-    stale_s: float = 0.05,
+    stale_s: float = TWIN_STALE_S,
 ) -> RemoteSimHal:
     """An opened :class:`RemoteSimHal` on the twin process of ``prefix``.
 

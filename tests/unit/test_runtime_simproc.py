@@ -13,6 +13,7 @@ import pytest
 
 from pam_rt import REPO_ROOT
 from pam_rt.hal.base import HalError, HalFault
+from pam_rt.hal.sim_remote import TWIN_STALE_S
 from pam_rt.runtime import simproc
 
 CONFIG = REPO_ROOT / "config" / "sim.yaml"
@@ -82,11 +83,14 @@ def test_a_frozen_twin_is_a_hal_fault(twin):
     hal.read(out)
     p.send_signal(signal.SIGSTOP)
     time.sleep(0.02)
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 3.0
+    t0 = time.monotonic()
     with pytest.raises(HalFault, match="stopped responding"):
         while time.monotonic() < deadline:
             hal.read(out)
             time.sleep(0.005)
+    # declared gone after TWIN_STALE_S, not before
+    assert time.monotonic() - t0 >= TWIN_STALE_S - 0.05
     p.send_signal(signal.SIGCONT)
     time.sleep(0.05)
     hal.read(out)
