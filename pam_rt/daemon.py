@@ -281,10 +281,10 @@ class Manager:
         except Exception as exc:  # noqa: BLE001 - report, never raise from the safe path
             return False, f"{type(exc).__name__}: {exc}"
 
-    def _on_control_died(self) -> None:
+    def _on_control_died(self, why: str = "") -> None:
         assert self.control is not None
         rc = self.control.returncode
-        how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+        how = why or (f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}")
         ok, what = self._safe_output_fallback()
         reason = f"control process (pid {self.control.pid}) {how}; {what}"
         self._latched = {"fault": CONTROL_PROCESS_DIED, "reason": reason, "safe_output": ok,
@@ -295,6 +295,18 @@ class Manager:
             if self._run is not None:
                 self._finish_run("FAULT", CONTROL_PROCESS_DIED, reason)
         self.notifier.status(f"FAULT {CONTROL_PROCESS_DIED}")
+
+    def _kill_hung_control(self, stalled_s: float) -> None:
+        """The loop stopped ticking but its process lives: kill it, then take over."""
+        assert self.control is not None
+        self.log(3, f"control loop published no tick for {stalled_s:.1f} s: killing pid "
+                    f"{self.control.pid}")
+        self.control.kill()
+        try:
+            self.control.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
+        self._on_control_died(f"hung (no tick for {stalled_s:.1f} s), killed by the manager")
 
     # ---------------------------------------------------------------- recording
     def _drain(self) -> None:
@@ -727,6 +739,7 @@ class Manager:
         wd = self.notifier.watchdog_interval_s
         next_wd = next_status = time.monotonic()
         last_tick = -1
+        written, progress_t = -1, time.monotonic()
         while not self._stop.is_set():
             self._stop.wait(ds.drain_interval_s)
             respawn, self._respawn = self._respawn, None
@@ -734,10 +747,18 @@ class Manager:
                 self._start_control()
                 respawn.set()
             self._drain()
-            if self._latched is None and self.control is not None \
-                    and self.control.poll() is not None:
-                self._on_control_died()
             now = time.monotonic()
+            if self._latched is None and self.control is not None:
+                if self.control.poll() is not None:
+                    self._on_control_died()
+                elif self.shm is not None:
+                    w = self.shm.ring.written
+                    if w != written:
+                        written, progress_t = w, now
+                    elif now - progress_t > ds.loop_stall_s:
+                        self._kill_hung_control(now - progress_t)
+            else:
+                progress_t = now
             if wd is not None and now >= next_wd:
                 tick = self.shm.status.read().get("tick", -1) if self.shm else -1
                 # only while the loop really ticks (a dead loop's last ticks do not count)

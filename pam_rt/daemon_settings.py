@@ -34,5 +34,8 @@ class DaemonSettings:
     #: Inner step of the twin process (hal.sim.clock realtime), us; None = its default
     #: (250 us). Larger steps cost the twin less CPU on a loaded machine (tests).
     twin_substep_us: float | None = spec(default=None, ge=50.0, le=2000.0)
+    #: A control process whose loop has not published a tick for this long is considered
+    #: hung: the manager kills it and takes over the safe output (CONTROL_PROCESS_DIED), s.
+    loop_stall_s: float = spec(default=2.0, gt=0.0, le=60.0)
     #: sd_notify STATUS= refresh interval, s.
     notify_status_interval_s: float = spec(default=1.0, gt=0.0, le=60.0)

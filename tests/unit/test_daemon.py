@@ -276,3 +276,17 @@ def test_children_stop_when_the_manager_is_killed(daemon):
     for name in os.listdir("/dev/shm"):  # what the manager could not unlink
         if name.startswith(daemon.prefix):
             os.unlink(f"/dev/shm/{name}")
+
+
+def test_hung_control_process_is_killed_and_replaced_by_the_manager(daemon):
+    with Client(daemon.sock) as c:
+        pid = c.request("status")["control_pid"]
+        os.kill(pid, signal.SIGSTOP)  # alive but no longer ticking
+        t0 = time.monotonic()
+        while (st := c.request("status"))["state"] != "FAULT":
+            assert time.monotonic() - t0 < 8, st
+            time.sleep(0.05)
+        assert st["fault"] == "CONTROL_PROCESS_DIED" and "hung" in st["fault_reason"]
+        assert not st["control_alive"]
+        c.request("reset")
+        assert c.request("status")["control_alive"]
