@@ -308,36 +308,54 @@ class FixedRateExecutor:
     def wait(self) -> float:
         """Wait for the next deadline; returns the wake-up lateness, s."""
         clock = self.clock
-        clock.sleep_until(self.next, self.spin)
+        nxt = self.next
+        clock.sleep_until(nxt, self.spin)
         wake = clock.now()
-        late = wake - self.next
+        late = wake - nxt
         period = self.period
-        missed = 0
         if late >= period:
             # Skip policy: serve the latest slot whose deadline has passed, count the rest.
             missed = int(late / period)
-        self.deadline = self.next + missed * period
+            deadline = nxt + missed * period
+            self.stats.missed_slots += missed
+        else:
+            missed = 0
+            deadline = nxt
+        self.deadline = deadline
         self.slot += 1 + missed
-        self.next = self.deadline + period
+        self.next = deadline + period
         self.missed = missed
         self.tick += 1
         st = self.stats
-        us = self._us
-        st.lateness.record((wake - self.deadline) * us if missed else late * us)
-        if self.prev_wake == self.prev_wake:  # not NaN
-            st.period.record((wake - self.prev_wake) * us)
+        st.ticks += 1
+        # PhaseStats.record inlined for lateness and period (the tick's hottest lines)
+        v = (wake - deadline) * 1e6
+        ph = st.lateness
+        ph.last = v
+        if v > ph.max:
+            ph.max = v
+        i = int(v * ph._inv_bin)
+        ph._hist[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
+        ph.count += 1
+        prev = self.prev_wake
+        if prev == prev:  # not NaN
+            v = (wake - prev) * 1e6
+            ph = st.period
+            ph.last = v
+            if v > ph.max:
+                ph.max = v
+            i = int(v * ph._inv_bin)
+            ph._hist[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
+            ph.count += 1
         self.prev_wake = wake
         self.wake = wake
-        if missed:
-            st.missed_slots += missed
-        st.ticks += 1
         return late
 
     def done(self) -> bool:
         """End of the tick's work: record exec time; returns whether it overran."""
         end = self.clock.now()
         st = self.stats
-        st.exec.record((end - self.wake) * self._us)
+        st.exec.record((end - self.wake) * 1e6)
         over = end > self.next or self.missed > 0
         self.overrun = over
         if over:
