@@ -488,6 +488,8 @@ class Mailbox(_Base):
         self._last_seen = self.seq
         self._post_lock = threading.Lock()
         self._memmove = ctypes.memmove
+        self._buf = seg.buf
+        self._unpack_lock_seq = struct.Struct("<qq").unpack_from
         if not seg.owner and self.seq > int(self._hdr[_M_ACKSEQ]):
             # Left by a previous loop that died before acknowledging it: a new loop must
             # not act on a stale command (a START from minutes ago), but it answers it.
@@ -560,13 +562,12 @@ class Mailbox(_Base):
     # ---------------------------------------------------------------- loop
     def poll(self) -> Cmd | None:
         """Non-blocking: a new command (payload copied into ``self.payload``) or None."""
-        h = self._hdr
-        l1 = h[_M_WLOCK]
-        if l1 & 1:
-            return None  # being written: take it next tick
-        seq = h[_M_SEQ]
+        l1, seq = self._unpack_lock_seq(self._buf, _M_WLOCK * 8)  # one C call per tick
         if seq == self._last_seen:
             return None
+        if l1 & 1:
+            return None  # being written: take it next tick
+        h = self._hdr
         cmd = int(h[_M_CMD])
         n = int(h[_M_LEN])
         if n < 0 or n > self.payload_capacity:
