@@ -38,7 +38,8 @@ safety:
   angle_max_rad: 1.45
   angle_margin_rad: 0.1           # measured angle beyond max + margin -> FAULT
   pressure_max_bar: 5.0           # measured pressure above this -> FAULT, bar gauge
-  tracking_error_max_rad: 0.5     # |r - theta| while TRACKING above this -> FAULT
+  tracking_error_max_rad: 0.8     # |r - theta| while TRACKING above this -> FAULT (the paper's
+                                  # 1-DOF design lags up to 0.53 rad on its climb)
   stop_speed_rad_s: 0.3           # STOPPING ramp speed
   stop_vent_s: 0.5                # vent at the safe voltage this long, then IDLE
   stop_timeout_s: 15.0            # STOPPING unfinished after this long -> IDLE (safe) anyway

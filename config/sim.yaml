@@ -31,16 +31,20 @@ safety:
   angle_max_rad: 1.45
   angle_margin_rad: 0.1           # measured angle beyond max + margin -> FAULT
   pressure_max_bar: 5.0           # measured pressure above this -> FAULT, bar gauge
-  tracking_error_max_rad: 0.5     # |r - theta| while TRACKING above this -> FAULT
+  tracking_error_max_rad: 0.8     # |r - theta| while TRACKING above this -> FAULT (the paper's
+                                  # 1-DOF design lags up to 0.53 rad on its climb)
   stop_speed_rad_s: 0.3           # STOPPING ramp speed
   stop_vent_s: 0.5                # vent at the safe voltage this long, then IDLE
   stop_timeout_s: 15.0            # STOPPING unfinished after this long -> IDLE (safe) anyway
 
 control:
-  controller: config/controllers/paper_M8_1000hz.yaml  # H-inf LSDP controller (Ts = 1 ms)
+  # H-inf LSDP controller (Ts = 1 ms). The twin's default is the faster design with
+  # scheduled feedforward (the best measured configuration, README "Tracking"); the
+  # paper's own 1-DOF design is config/controllers/paper_M8_1000hz.yaml, feedforward none.
+  controller: config/controllers/fast_M1_w10_1000hz.yaml
   model_set: calibration/model_set.yaml  # the paper's Table 3 (scheduled feedforward)
   outer: hinf                     # hinf | pid
-  feedforward: none               # none | nominal | scheduled
+  feedforward: scheduled          # none | nominal | scheduled
   feedforward_hysteresis: false   # scheduled only: also cancel the muscle's hysteresis force
   pressure_min_bar: 0.0           # outer-loop pressure demand limits (anti-windup), bar gauge
   pressure_max_bar: 4.0
