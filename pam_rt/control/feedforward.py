@@ -45,7 +45,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from pam_rt.control.hinf import ControllerError
-from pam_rt.control.model_set import ModelSet
+from pam_rt.control.model_set import ModelSet, nominal_of
 from pam_rt.twin.mechanism import contraction_m, moment_arm_m
 from pam_rt.twin.muscle import force_coeffs, hysteresis_rate_N_s
 from pam_rt.twin.params import PlantParams
@@ -57,7 +57,6 @@ __all__ = [
     "ScheduledFeedforward",
     "HysteresisCompensation",
     "make_feedforward",
-    "midrange",
 ]
 
 
@@ -217,18 +216,6 @@ class ScheduledFeedforward(Feedforward):
             self.hysteresis.reset()
 
 
-def midrange(model_set: ModelSet) -> tuple[float, float, float]:
-    """Nominal (j, c, k): the midrange (max + min)/2 of each parameter (reference/lsdp.md)."""
-    js = [m.j for m in model_set.models]
-    cs = [m.c for m in model_set.models]
-    ks = [m.k for m in model_set.models]
-    return (
-        0.5 * (max(js) + min(js)),
-        0.5 * (max(cs) + min(cs)),
-        0.5 * (max(ks) + min(ks)),
-    )
-
-
 def make_feedforward(
     mode: str,
     *,
@@ -251,9 +238,9 @@ def make_feedforward(
         if nominal is None:
             if model_set is None:
                 raise ControllerError(source, "", "feedforward 'nominal' needs a nominal model")
-            nm = getattr(model_set, "nominal", None)
-            # The model set's stated nominal (what the design used), else its midrange.
-            nominal = (nm.j, nm.c, nm.k) if nm is not None else midrange(model_set)
+            # the nominal the design used: the set's stated one, else its midrange
+            nm = nominal_of(model_set)
+            nominal = (nm.j, nm.c, nm.k)
         return NominalFeedforward(*nominal)
     if mode == "scheduled":
         if model_set is None:

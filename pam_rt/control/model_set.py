@@ -78,6 +78,23 @@ class ModelSet:
     source: str = ""
 
 
+def midrange(ms: ModelSet) -> Nominal:
+    """(max + min)/2 of each parameter over the set's models (reference/lsdp.md)."""
+    def mid(name: str) -> float:
+        vals = [getattr(m, name) for m in ms.models]
+        return 0.5 * (max(vals) + min(vals))
+
+    return Nominal(j=mid("j"), c=mid("c"), k=mid("k"))
+
+
+def nominal_of(ms: ModelSet, *, use_stated: bool = True) -> Nominal:
+    """The set's nominal model: its stated ``nominal`` (if any and ``use_stated``), else the
+    midrange. The design and the run-time feedforward both call this so they agree."""
+    if use_stated and ms.nominal is not None:
+        return ms.nominal
+    return midrange(ms)
+
+
 def load_model_set(path: str | Path) -> ModelSet:
     """Load and validate a model-set YAML (ConfigError names file, key and reason)."""
     return load(path, ModelSet)

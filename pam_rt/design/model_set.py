@@ -22,7 +22,7 @@ import control
 import numpy as np
 
 from pam_rt.config import ConfigError
-from pam_rt.control.model_set import ModelSet, load_model_set
+from pam_rt.control.model_set import ModelSet, load_model_set, nominal_of
 from pam_rt.design.errors import DesignError
 
 PARAMS = ("j", "c", "k")
@@ -82,14 +82,12 @@ def uncertain_model(ms: ModelSet, *, use_stated_nominal: bool = True) -> Uncerta
     (``ms.nominal``, e.g. the paper's rounded mean row) and ``use_stated_nominal``.
     """
     validate(ms)
+    stated = nominal_of(ms, use_stated=use_stated_nominal)
     nom, rel = {}, {}
     for name in PARAMS:
         z = np.array([getattr(m, name) for m in ms.models], dtype=float)
-        if use_stated_nominal and ms.nominal is not None:
-            zm = float(getattr(ms.nominal, name))
-        else:
-            zm = 0.5 * (z.max() + z.min())
-        nom[name] = float(zm)
+        zm = float(getattr(stated, name))
+        nom[name] = zm
         rel[name] = float(np.max(np.abs(z - zm)) / zm)
     return UncertainModel(Jck(**nom), Jck(**rel))
 

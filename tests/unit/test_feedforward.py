@@ -12,10 +12,9 @@ from pam_rt.control.feedforward import (
     NominalFeedforward,
     ScheduledFeedforward,
     make_feedforward,
-    midrange,
 )
 from pam_rt.control.hinf import ControllerError
-from pam_rt.control.model_set import load_model_set
+from pam_rt.control.model_set import load_model_set, midrange
 
 MS = load_model_set(REPO_ROOT / "calibration" / "model_set.yaml")
 
@@ -24,7 +23,8 @@ def test_nominal_is_the_model_inverse():
     ff = NominalFeedforward(0.003, 0.045, 2.5)
     assert ff.eval(0.8, 0.5, -2.0) == pytest.approx(0.003 * -2.0 + 0.045 * 0.5 + 2.5 * 0.8)
     assert ff.u_ff_dot == pytest.approx(0.045 * -2.0 + 2.5 * 0.5)
-    j, c, k = midrange(MS)
+    mid = midrange(MS)
+    j, c, k = mid.j, mid.c, mid.k
     assert (j, c, k) == pytest.approx((0.00295, 0.04445, 2.56375))
     # The model set states its nominal (the paper's rounded k); without one: midrange.
     assert make_feedforward("nominal", model_set=MS).k == pytest.approx(2.5638)
