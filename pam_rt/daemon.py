@@ -177,7 +177,8 @@ class Manager:
         self._run_lock = threading.Lock()
         self._run: _Run | None = None
         self._last_run: dict[str, Any] | None = None
-        self._stop = threading.Event()
+        self._stop = threading.Event()  # set by the `shutdown` request (another thread)
+        self._signalled: int | None = None  # set by SIGTERM/SIGINT (see _on_signal)
         self._latched: dict[str, Any] | None = None  # manager-side FAULT (control died)
         self._states = _state_names()
         self._faults = _fault_names()
@@ -249,6 +250,8 @@ class Manager:
         deadline = time.monotonic() + self.settings.daemon.start_timeout_s
         pid = self.control.pid if self.control is not None else 0
         while time.monotonic() < deadline:
+            if self._signalled is not None:
+                raise _Interrupted(f"signal {self._signalled} during start-up")
             st = self.shm.status.read()
             # the version must move past what a previous (dead) process left behind
             if st.get("version", 0) > version0 and st.get("pid", 0) in (0, pid):
@@ -706,8 +709,8 @@ class Manager:
         """Start everything, serve until SIGTERM/SIGINT/shutdown, clean up; exit code."""
         ds = self.settings.daemon
         self.state_dir.mkdir(parents=True, exist_ok=True)
-        prev = {s: signal.signal(s, lambda *_: self._stop.set())
-                for s in (signal.SIGTERM, signal.SIGINT)}
+        self._signalled = None
+        prev = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         rc = 0
         try:
             self.shm = ShmSet.create(self.prefix, self.settings.loop.ring_capacity)
@@ -724,6 +727,8 @@ class Manager:
             self.log(6, f"ready: socket {self.socket_path}, runs in {self.state_dir}, "
                         f"{self.backend} backend ({self.clock}), shm {self.prefix}")
             self._serve()
+        except _Interrupted as exc:
+            self.log(5, f"{exc}: not starting")
         except Exception as exc:  # noqa: BLE001 - report, clean up, fail
             self.log(3, f"daemon failed: {type(exc).__name__}: {exc}")
             rc = 1
@@ -734,13 +739,22 @@ class Manager:
                 signal.signal(s, h)
         return rc
 
+    def _on_signal(self, signum: int, frame) -> None:  # noqa: ARG002
+        """SIGTERM/SIGINT: only a flag. The handler runs in the main thread between two
+        bytecodes, possibly inside ``self._stop.wait()`` while it holds the Event's
+        (non-reentrant) lock, so ``self._stop.set()`` here can deadlock the daemon."""
+        self._signalled = signum
+
+    def _stopping(self) -> bool:
+        return self._signalled is not None or self._stop.is_set()
+
     def _serve(self) -> None:
         ds = self.settings.daemon
         wd = self.notifier.watchdog_interval_s
         next_wd = next_status = time.monotonic()
         last_tick = -1
         written, progress_t = -1, time.monotonic()
-        while not self._stop.is_set():
+        while not self._stopping():
             self._stop.wait(ds.drain_interval_s)
             respawn, self._respawn = self._respawn, None
             if respawn is not None:
@@ -824,6 +838,10 @@ class Manager:
                     v = fn() if callable(fn) else fn
                     return float(v)
         return None
+
+
+class _Interrupted(Exception):
+    """SIGTERM/SIGINT arrived before the daemon was ready."""
 
 
 #: Runs in the child before exec: SIGTERM when the manager dies (even by SIGKILL), so the

@@ -290,3 +290,26 @@ def test_hung_control_process_is_killed_and_replaced_by_the_manager(daemon):
         assert not st["control_alive"]
         c.request("reset")
         assert c.request("status")["control_alive"]
+
+
+def test_signal_handler_takes_no_lock(tmp_path):
+    """SIGTERM lands in the main thread, possibly while it holds the stop Event's lock
+    inside ``Event.wait``; a handler that calls ``Event.set`` then deadlocks the daemon
+    (seen once in CI: SIGTERM, and the daemon never exited)."""
+    import threading
+
+    from pam_rt.daemon import Manager
+
+    cfg, st = _settings(tmp_path, "hal: {backend: sim, sim: {clock: virtual}}\n")
+    m = Manager(cfg, st, socket_path=tmp_path / "s.sock", state_dir=tmp_path / "st",
+                shm_prefix=f"pamrt_ut_sig_{os.getpid()}")
+    done = threading.Event()
+
+    def in_handler_with_lock_held():
+        with m._stop._cond:  # what Event.wait holds between its bytecodes
+            m._on_signal(signal.SIGTERM, None)
+        done.set()
+
+    threading.Thread(target=in_handler_with_lock_held, daemon=True).start()
+    assert done.wait(2.0), "the signal handler blocked on the Event's lock"
+    assert m._stopping()
