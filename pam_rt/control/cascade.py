@@ -14,6 +14,7 @@ command range (0..10 V).
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +116,37 @@ class Cascade:
         self.u_ff = 0.0
         self.u_valve = self.safe_voltage
         self.saturated = False
+        self.pack_states = self._state_packer()
+
+    def _state_packer(self):
+        """``pack_states(buf, offset)``: :meth:`state_vector`'s meaningful entries as
+        float64 into a byte buffer with one ``struct.pack_into`` (the loop's telemetry
+        record; the NaN padding after them is the caller's). About ten times cheaper per
+        tick than filling a numpy array element by element."""
+        outer = self.outer
+        vel = self.velocity
+        hinf = isinstance(outer, HinfController)
+        n_outer = outer.n + 1 if hinf else 2
+        if n_outer + 2 > STATE_VECTOR_LEN:  # as state_vector: the outer states do not fit
+            pk2 = struct.Struct("<2d").pack_into
+
+            def pack_velocity(buf, offset: int) -> None:
+                pk2(buf, offset, vel.x1, vel.x2)
+
+            return pack_velocity
+        pk = struct.Struct(f"<{n_outer + 2}d").pack_into
+        if hinf:
+            xk = outer.xk  # mutated in place by step/reset: the same list for good
+
+            def pack_hinf(buf, offset: int) -> None:
+                pk(buf, offset, *xk, outer.xw, vel.x1, vel.x2)
+
+            return pack_hinf
+
+        def pack_pid(buf, offset: int) -> None:
+            pk(buf, offset, outer.xi, outer.d, vel.x1, vel.x2)
+
+        return pack_pid
 
     @property
     def outer_kind(self) -> str:

@@ -43,9 +43,12 @@ from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt
 from pam_rt.runtime.shm import (
     HIST_PHASES,
     ST,
+    STATUS_LIVE,
     TLM_HEAD,
     TLM_TAIL,
     TLM_TAIL_OFFSET,
+    TLM_X,
+    TLM_X_OFFSET,
     AckCode,
     Cmd,
     ShmSet,
@@ -72,6 +75,9 @@ FLAG_OVERRUN = 2
 
 _pack_head = TLM_HEAD.pack_into
 _pack_tail = TLM_TAIL.pack_into
+_pack_x = TLM_X.pack_into
+_pack_status = STATUS_LIVE.pack_into
+_X_NAN = (math.nan,) * (TLM_X.size // 8)
 
 
 def build_hal(settings: Settings, plant: PlantParams, prefix: str | None = None) -> Hal:
@@ -137,6 +143,14 @@ class ControlLoop:
 
             cascade = Cascade(plant, settings.control, self.period)
         self.cascade = cascade
+        pack_states = getattr(cascade, "pack_states", None)
+        if pack_states is None:  # a cascade without the fast path (tests, tools)
+            x = shm.ring.x
+
+            def pack_states(buf, offset: int) -> None:  # noqa: ARG001 - x is a view of buf
+                cascade.state_vector(x)
+
+        self._pack_states = pack_states
         sens = plant.sensors
         self.sup = Supervisor(
             settings.safety, settings.loop, sens.pressure.plausible_V, sens.angle.plausible_V
@@ -203,8 +217,11 @@ class ControlLoop:
         # 2. read + calibrate
         try:
             hal.read(raw)
-            v_p = raw[AI_PRESSURE]
-            v_a = raw[AI_ANGLE]
+            # .item(): Python floats. A numpy scalar here would make every operation
+            # downstream (calibration, supervisor, cascade) numpy-scalar arithmetic,
+            # several times slower than float arithmetic.
+            v_p = raw.item(AI_PRESSURE)
+            v_a = raw.item(AI_ANGLE)
         except HalFault as exc:
             self._fault_from(Fault.HAL, exc)
             v_p = v_a = math.nan
@@ -271,48 +288,33 @@ class ControlLoop:
         now = self.clock.now()
         # this tick missed a deadline: it skipped slots, or is already past the next one
         flags = FLAG_OVERRUN if (ex.missed or now > ex.next) else 0
+        buf = ring.stage_buf
         if sup.closed_loop:
             if casc.saturated:
                 flags |= FLAG_SATURATED
             pd, om, uff = casc.p_demand, casc.omega_est, casc.u_ff
-            casc.state_vector(ring.x)
+            # its own slots only: the ones after them stay NaN (the ring's staging record
+            # starts NaN there, and the open-loop branch writes NaN)
+            self._pack_states(buf, TLM_X_OFFSET)
         else:
             pd = om = uff = math.nan
-            ring.x.fill(math.nan)
-        _pack_head(ring.stage_buf, 0, ex.tick, t, sup.state, sup.fault_code, flags,
+            _pack_x(buf, TLM_X_OFFSET, *_X_NAN)
+        _pack_head(buf, 0, ex.tick, t, sup.state, sup.fault_code, flags,
                    sup.r, sup.rd, sup.rdd, theta, om, p, pd, self.u, uff, v_p, v_a)
-        _pack_tail(ring.stage_buf, TLM_TAIL_OFFSET, st.lateness.last,
-                   (now - ex.wake) * 1e6, st.period.last)
+        _pack_tail(buf, TLM_TAIL_OFFSET, st.lateness.last, (now - ex.wake) * 1e6, st.period.last)
         ring.commit()
 
     def _publish_status(self, t: float) -> None:
-        sb = self.shm.status
-        f = sb.f8
-        i = sb.i8
         sup = self.sup
         st = self.stats
-        i[ST["state"]] = sup.state
-        i[ST["fault"]] = sup.fault_code
-        i[ST["tick"]] = self.ex.tick
-        f[ST["t"]] = t
-        f[ST["wall_updated"]] = self._wall0 + (time.monotonic() - self._mono0)
+        sb = self.shm.status
         # percentiles: StatusBlock.read computes them from the shared histograms
-        f[ST["period_last"]] = st.period.last
-        f[ST["period_max"]] = st.period.max
-        f[ST["lateness_last"]] = st.lateness.last
-        f[ST["lateness_max"]] = st.lateness.max
-        f[ST["exec_last"]] = st.exec.last
-        f[ST["exec_max"]] = st.exec.max
-        i[ST["overruns"]] = st.overruns
-        i[ST["overruns_consecutive"]] = st.consecutive_overruns
-        i[ST["missed_slots"]] = st.missed_slots
-        i[ST["ring_overflows"]] = self.shm.ring.overflows
-        f[ST["traj_elapsed"]] = sup.traj_elapsed
-        f[ST["traj_duration"]] = sup.traj_duration
-        f[ST["theta"]] = self.theta
-        f[ST["p"]] = self.p
-        f[ST["u"]] = self.u
-        f[ST["r"]] = sup.r
+        _pack_status(sb.stage_buf, 0, sup.state, sup.fault_code, self.ex.tick, t,
+                     self._wall0 + (time.monotonic() - self._mono0),
+                     st.period.last, st.period.max, st.lateness.last, st.lateness.max,
+                     st.exec.last, st.exec.max, st.overruns, st.consecutive_overruns,
+                     st.missed_slots, self.shm.ring.overflows, sup.traj_elapsed,
+                     sup.traj_duration, self.theta, self.p, self.u, sup.r)
         sb.publish()
 
     def _pace(self, t: float) -> None:

@@ -134,6 +134,7 @@ class PhaseStats:
         "_inv_bin",
         "_nbins",
         "_hist",
+        "_hmv",
     )
 
     def __init__(
@@ -155,6 +156,8 @@ class PhaseStats:
             self._hist = buffer
         else:
             self._hist = np.zeros(self._nbins, np.int64)
+        # counting goes through a memoryview: half the cost of numpy item access
+        self._hmv = memoryview(self._hist)
         self.reset()
 
     @property
@@ -181,7 +184,7 @@ class PhaseStats:
             i = 0
         elif i >= self._nbins:
             i = self._nbins - 1
-        self._hist[i] += 1
+        self._hmv[i] += 1
         self.count += 1
 
     def update_percentiles(self) -> None:
@@ -335,7 +338,7 @@ class FixedRateExecutor:
         if v > ph.max:
             ph.max = v
         i = int(v * ph._inv_bin)
-        ph._hist[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
+        ph._hmv[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
         ph.count += 1
         prev = self.prev_wake
         if prev == prev:  # not NaN
@@ -345,7 +348,7 @@ class FixedRateExecutor:
             if v > ph.max:
                 ph.max = v
             i = int(v * ph._inv_bin)
-            ph._hist[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
+            ph._hmv[0 if i < 0 else (i if i < ph._nbins else ph._nbins - 1)] += 1
             ph.count += 1
         self.prev_wake = wake
         self.wake = wake

@@ -48,6 +48,9 @@ __all__ = [
     "TLM_HEAD",
     "TLM_TAIL",
     "TLM_TAIL_OFFSET",
+    "TLM_X",
+    "TLM_X_OFFSET",
+    "STATUS_LIVE",
     "ST",
     "N_CTRL_STATES",
     "STATUS_DTYPE",
@@ -108,6 +111,10 @@ TLM_HEAD = struct.Struct("<qdqqq" + "d" * 11)
 TLM_TAIL = struct.Struct("<ddd")
 TLM_TAIL_OFFSET = TELEMETRY_DTYPE.fields["lateness_us"][1]
 assert TLM_HEAD.size == TELEMETRY_DTYPE.fields["x"][1]
+#: Byte offset of the controller states ``x`` (the loop writes them with the cascade's
+#: ``pack_states``, or all NaN with TLM_X while the loop is open).
+TLM_X_OFFSET = TELEMETRY_DTYPE.fields["x"][1]
+TLM_X = struct.Struct(f"<{N_CTRL_STATES}d")
 assert TLM_TAIL_OFFSET + TLM_TAIL.size == TELEMETRY_DTYPE.itemsize
 
 _REASON_BYTES = 160
@@ -117,44 +124,53 @@ _ACK_MSG_BYTES = 240
 #: The status block's record. Timing stats in us; ``*_p999`` is the 99.9th percentile.
 STATUS_DTYPE = np.dtype(
     [
+        # written by the loop at every publish, in this order (STATUS_LIVE: one pack_into)
         ("state", "<i8"),
         ("fault", "<i8"),
         ("tick", "<i8"),
         ("t", "<f8"),
-        ("pid", "<i8"),
-        ("rate_hz", "<f8"),
-        ("wall_started", "<f8"),
         ("wall_updated", "<f8"),
         ("period_last", "<f8"),
         ("period_max", "<f8"),
-        ("period_p50", "<f8"),
-        ("period_p99", "<f8"),
-        ("period_p999", "<f8"),
         ("lateness_last", "<f8"),
         ("lateness_max", "<f8"),
-        ("lateness_p50", "<f8"),
-        ("lateness_p99", "<f8"),
-        ("lateness_p999", "<f8"),
         ("exec_last", "<f8"),
         ("exec_max", "<f8"),
-        ("exec_p50", "<f8"),
-        ("exec_p99", "<f8"),
-        ("exec_p999", "<f8"),
         ("overruns", "<i8"),
         ("overruns_consecutive", "<i8"),
         ("missed_slots", "<i8"),
         ("ring_overflows", "<i8"),
-        ("rt_degraded", "<i8"),
         ("traj_elapsed", "<f8"),
         ("traj_duration", "<f8"),
         ("theta", "<f8"),
         ("p", "<f8"),
         ("u", "<f8"),
         ("r", "<f8"),
+        # written once at start
+        ("pid", "<i8"),
+        ("rate_hz", "<f8"),
+        ("wall_started", "<f8"),
+        ("rt_degraded", "<i8"),
+        # filled by StatusBlock.read from the shared histograms
+        ("period_p50", "<f8"),
+        ("period_p99", "<f8"),
+        ("period_p999", "<f8"),
+        ("lateness_p50", "<f8"),
+        ("lateness_p99", "<f8"),
+        ("lateness_p999", "<f8"),
+        ("exec_p50", "<f8"),
+        ("exec_p99", "<f8"),
+        ("exec_p999", "<f8"),
+        # set on transitions
         ("fault_reason", f"S{_REASON_BYTES}"),
         ("rt_reasons", f"S{_RT_REASONS_BYTES}"),
     ]
 )
+
+#: The loop's per-publish fields (state .. r, the head of STATUS_DTYPE) as one struct,
+#: written into ``StatusBlock.stage_buf`` at offset 0.
+STATUS_LIVE = struct.Struct("<qqqd" + "d" * 7 + "qqqq" + "d" * 6)
+assert STATUS_LIVE.size == STATUS_DTYPE.fields["pid"][1]
 
 #: Status field -> index into float64/int64 views (numeric fields only). The
 #: ``*_p50/_p99/_p999`` fields are filled by :meth:`StatusBlock.read` from the shared
@@ -337,6 +353,7 @@ class TelemetryRing(_Base):
         self.stage_buf = memoryview(self._stage.view(np.uint8))
         #: The staging record's controller states (float64[N_CTRL_STATES] view).
         self.x = self.f8[TLM["x"] : TLM["x"] + N_CTRL_STATES]
+        self.x[:] = np.nan  # slots a controller does not use stay NaN
         self._stage_addr = self._stage.ctypes.data
         self._w = int(self._hdr[_R_WRITTEN])
         self._memmove = ctypes.memmove
@@ -372,7 +389,9 @@ class TelemetryRing(_Base):
         self._memmove(slot, self._stage_addr, self._size)
         w += 1
         self._w = w
-        self._hdr[_R_WRITTEN] = w  # the store that makes the record visible
+        # the store that makes the record visible: numpy's aligned int64 store, one
+        # instruction (struct's "<q" packs byte by byte: a reader could see it torn)
+        self._hdr[_R_WRITTEN] = w
 
     # ---------------------------------------------------------------- reader
     @property
@@ -635,6 +654,8 @@ class StatusBlock(_Base):
         self._stage = np.zeros(1, STATUS_DTYPE)
         self.f8 = self._stage.view(np.float64)
         self.i8 = self._stage.view(np.int64)
+        #: The staging record's bytes (for STATUS_LIVE.pack_into).
+        self.stage_buf = memoryview(self._stage.view(np.uint8))
         self._stage_addr = self._stage.ctypes.data
         self._snap = np.zeros(1, STATUS_DTYPE)
         self._snap_addr = self._snap.ctypes.data

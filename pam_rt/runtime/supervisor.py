@@ -48,6 +48,11 @@ class State(enum.IntEnum):
     FAULT = 4
 
 
+# Module-level aliases for the per-tick code: ``State.HOLD`` is a metaclass attribute
+# lookup (about 60 ns in CPython 3.11), a global is one dict probe.
+_IDLE, _HOLD, _TRACKING, _STOPPING, _FAULT = State
+
+
 class Fault(enum.IntEnum):
     """Latched fault codes (0 = none). The manager uses CONTROL_LOST itself."""
 
@@ -196,7 +201,7 @@ class Supervisor:
         self._t = t
         if self.t_start != self.t_start:
             self.t_start = t
-        if self.state == State.FAULT:
+        if self.state == _FAULT:
             self.closed_loop = False
             return self.state
         s = self.safety
@@ -225,7 +230,7 @@ class Supervisor:
                 f"{theta:.3f} rad > {s.angle_max_rad:g} + {s.angle_margin_rad:g} rad",
             )
             return self.state
-        if self.state == State.TRACKING and theta < s.angle_min_rad - s.angle_margin_rad:
+        if self.state == _TRACKING and theta < s.angle_min_rad - s.angle_margin_rad:
             self.fault(
                 Fault.ANGLE_LIMIT,
                 f"{theta:.3f} rad < {s.angle_min_rad:g} - {s.angle_margin_rad:g} rad",
@@ -243,24 +248,24 @@ class Supervisor:
             self.consecutive_overruns = 0
         # 5. state progression and reference
         st = self.state
-        if st == State.IDLE:
+        if st == _IDLE:
             self.closed_loop = False
             self.r = theta
             self.rd = self.rdd = 0.0
-        elif st == State.HOLD:
+        elif st == _HOLD:
             self._sample_ramp(t)
             self.closed_loop = True
-        elif st == State.TRACKING:
+        elif st == _TRACKING:
             tr = self._traj
             x = t - self._traj_t0
             self.r, self.rd, self.rdd = tr.sample(x)
             self.closed_loop = True
             self._traj_elapsed = x if x < self._traj_duration else self._traj_duration
             if x >= tr.duration_s:
-                self.state = State.HOLD
+                self.state = _HOLD
                 self._set_ramp(t, self.r, self.r)
                 self.rd = self.rdd = 0.0
-        elif st == State.STOPPING:
+        elif st == _STOPPING:
             if self._vent_t0 != self._vent_t0:  # still ramping
                 done = self._sample_ramp(t)
                 self.closed_loop = True
@@ -271,7 +276,7 @@ class Supervisor:
             else:
                 self.closed_loop = False
                 if t - self._vent_t0 >= s.stop_vent_s:
-                    self.state = State.IDLE
+                    self.state = _IDLE
         # 6. tracking error (closed-loop states)
         if self.closed_loop and abs(self.r - theta) > s.tracking_error_max_rad:
             self.fault(

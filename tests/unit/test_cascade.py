@@ -87,3 +87,19 @@ def test_state_vector_and_no_allocation_per_tick():
     tracemalloc.stop()
     grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
     assert grown < 4096
+
+
+@pytest.mark.parametrize("outer", ["hinf", "pid"])
+def test_pack_states_writes_what_state_vector_fills(outer):
+    c = Cascade(PLANT, ControlSettings(outer=outer, feedforward="scheduled"), 1e-3)
+    c.reset(0.4, 0.8)
+    for k in range(300):
+        c.step(0.5, 0.01, 0.0, 0.4 + 2e-4 * k, 0.8 + 1e-3 * k)
+    want = np.full(STATE_VECTOR_LEN, np.nan)
+    n = c.state_vector(want)
+    buf = bytearray(8 * (STATE_VECTOR_LEN + 2))  # an offset, and a guard word after
+    got = np.frombuffer(buf, np.float64)
+    got[:] = np.nan
+    c.pack_states(memoryview(buf), 8)
+    assert np.array_equal(got[1:1 + n], want[:n]) and np.all(np.isfinite(want[:n]))
+    assert np.all(np.isnan(got[1 + n:]))  # nothing written past its entries

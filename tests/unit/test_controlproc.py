@@ -73,6 +73,29 @@ def test_hold_a_pose_in_lockstep(shm):
     assert st["state"] == State.IDLE and st["u"] == SAFE  # the loop let go at the end
 
 
+
+def test_the_tick_computes_in_python_floats_and_records_the_controller_states(shm):
+    """A numpy scalar taken from the HAL's read buffer would turn every operation of the
+    tick into numpy-scalar arithmetic (measured: the tick twice as slow)."""
+    import math
+
+    hal = sim_hal(0.3)
+    loop = run_lockstep(SETTINGS, 600, plant=PLANT, hal=hal, shm=shm,
+                        on_tick=script({2: lambda lp: shm.mailbox.post(Cmd.HOLD, [0.4])}))
+    c = loop.cascade
+    values = {"theta": loop.theta, "p": loop.p, "r": loop.sup.r, "p_demand": c.p_demand,
+              "omega": c.omega_est, "u_ff": c.u_ff, "xw": c.outer.xw, "xk0": c.outer.xk[0]}
+    assert {k: type(v).__name__ for k, v in values.items()} == dict.fromkeys(values, "float")
+    rec = shm.ring.drain()
+    closed = rec[rec["state"] == State.HOLD]
+    want = np.full(8, np.nan)
+    n = c.state_vector(want)
+    # the last HOLD record carries the controller's states from that tick (the run then
+    # ended, so compare with a fresh state_vector of the same cascade), NaN beyond them
+    last = closed["x"][-1]
+    assert np.array_equal(last[:n], want[:n]) and np.all(np.isnan(last[n:]))
+    assert all(math.isnan(v) for v in rec[rec["state"] == State.IDLE]["x"][0])
+
 def test_trajectory_through_the_mailbox_then_hold(shm):
     hal = sim_hal()
     made = {}
