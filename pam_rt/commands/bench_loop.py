@@ -46,6 +46,10 @@ TARGET_EXEC_P99_US = 50.0
 TARGET_LATENESS_RATIO = 1.5
 #: Angle the loop holds during the full-tick run, rad.
 HOLD_ANGLE_RAD = 0.5
+#: Ticks of the back-to-back (warm-cache) run after the real-time one, and how many of
+#: them are discarded first.
+WARM_TICKS = 3000
+WARM_DISCARD = 200
 
 
 def register_bench(bsub: argparse._SubParsersAction) -> None:
@@ -99,6 +103,45 @@ def _drain_main(name: str, interval_s: float, stop, conn) -> None:
                "overrun_ticks": overrun_ticks})
     conn.close()
     ring.close()
+
+
+def _measure_warm(settings, plant, hal, shm, cascade, rep) -> dict:
+    """The same full tick run back to back on a virtual clock (no sleep between ticks):
+    its execution time with warm caches, to compare with the real-time run's.
+
+    The difference is what the machine charges for the idle time between ticks (caches
+    and predictors refilled after the sleep), not the code. The ring has no reader now:
+    WARM_TICKS stays far below its capacity.
+    """
+    import numpy as np
+
+    from pam_rt.runtime.controlproc import ControlLoop
+    from pam_rt.runtime.loop import VirtualClock
+    from pam_rt.runtime.shm import Cmd
+
+    loop = ControlLoop(settings, plant, hal, shm, VirtualClock(), cascade=cascade,
+                       rt_report=rep)
+    shm.mailbox.post(Cmd.HOLD, [HOLD_ANGLE_RAD])
+    ns = np.zeros(WARM_TICKS, np.int64)
+    closed = np.zeros(WARM_TICKS, bool)
+    clock = time.perf_counter_ns
+    k = [0, clock()]
+
+    def on_tick(lp) -> None:  # the time between two calls is one tick (+ this call)
+        now = clock()
+        ns[k[0]] = now - k[1]
+        closed[k[0]] = lp.sup.closed_loop
+        k[0] += 1
+        k[1] = now
+
+    loop.run(ticks=WARM_TICKS, on_tick=on_tick)
+    keep = closed[WARM_DISCARD:]
+    us = ns[WARM_DISCARD:][keep] / 1000.0  # closed-loop ticks only, as in the real-time run
+    if us.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0, "count": 0}
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+            "p999": float(np.percentile(us, 99.9)), "max": float(us.max()),
+            "count": int(us.size)}
 
 
 def run(args) -> int:
@@ -163,12 +206,20 @@ def run(args) -> int:
                                rt_report=rep)
             seq = shm.mailbox.post(Cmd.HOLD, [HOLD_ANGLE_RAD])
             rc = loop.run(ticks=n_ticks)
+            st = loop.stats
+            # now: the warm run below counts into the same (shared) histograms
+            full_late = phase_summary(st.lateness)
+            exe = phase_summary(st.exec)
+            period = phase_summary(st.period)
+            hist_late, hist_exec = buckets(st.lateness), buckets(st.exec)
+            counters = (st.overruns, st.missed_slots, loop.sup.state.name, loop.sup.fault_reason)
+            ack = shm.mailbox.read_ack()
+            stop.set()
+            drained = parent.recv() if parent.poll(10.0) else None
+            drain.join(5)
+            warm = _measure_warm(settings, plant, hal, shm, cascade, rep)
         finally:
             rt_end(rep)
-        ack = shm.mailbox.read_ack()
-        stop.set()
-        drained = parent.recv() if parent.poll(10.0) else None
-        drain.join(5)
     finally:
         if stop is not None:
             stop.set()
@@ -185,10 +236,8 @@ def run(args) -> int:
             drain.terminate()
         shm.close()
 
-    st = loop.stats
-    full_late = phase_summary(st.lateness)
     base_late = phase_summary(base.lateness)
-    exe = phase_summary(st.exec)
+    overruns, missed, final_state, fault_reason = counters
     ratio = (full_late["p99"] / base_late["p99"]) if base_late["p99"] > 0 else None
     lost = None if drained is None else n_ticks - drained["records"]
     data = {
@@ -206,15 +255,18 @@ def run(args) -> int:
         "full": {
             "lateness_us": full_late,
             "exec_us": exe,
-            "period_us": phase_summary(st.period),
-            "overruns": st.overruns,
-            "missed_slots": st.missed_slots,
+            "period_us": period,
+            "overruns": overruns,
+            "missed_slots": missed,
             "ticks": n_ticks,
-            "final_state": loop.sup.state.name,
-            "fault_reason": loop.sup.fault_reason,
+            "final_state": final_state,
+            "fault_reason": fault_reason,
             "hold_ack": None if ack is None or ack[0] != seq else AckCode(ack[1]).name,
             "exit_code": rc,
         },
+        #: the same tick back to back (no sleep between ticks): the code's own cost
+        "warm_exec_us": warm,
+        "exec_p50_cold_over_warm": exe["p50"] / warm["p50"] if warm["p50"] > 0 else None,
         "ring": {
             "overflows": None if drained is None else drained["overflows"],
             "records_drained": None if drained is None else drained["records"],
@@ -225,11 +277,11 @@ def run(args) -> int:
         #: ticks flagged as overrun in the telemetry (first 50): where the misses happened
         "overrun_ticks": None if drained is None else drained["overrun_ticks"],
         "lateness_p99_ratio": ratio,
-        "histogram_lateness_us": buckets(st.lateness),
-        "histogram_exec_us": buckets(st.exec),
+        "histogram_lateness_us": hist_late,
+        "histogram_exec_us": hist_exec,
     }
     data["acceptance"] = {
-        "zero_overruns": st.overruns == 0,
+        "zero_overruns": overruns == 0,
         "zero_ring_overflows": drained is not None and drained["overflows"] == 0 and lost == 0,
         "exec_p99_under_50us": exe["p99"] < TARGET_EXEC_P99_US,
         "lateness_p99_within_1_5x_baseline": ratio is not None
@@ -254,6 +306,7 @@ def render(data: dict) -> None:
         ("lateness, empty tick (baseline)", data["baseline"]["lateness_us"]),
         ("lateness, full tick", data["full"]["lateness_us"]),
         ("execution time, full tick", data["full"]["exec_us"]),
+        ("execution time, back to back (warm)", data["warm_exec_us"]),
         ("period, full tick", data["full"]["period_us"]),
     )
     for name, s in rows:
@@ -267,6 +320,12 @@ def render(data: dict) -> None:
         + f"; baseline overruns {data['baseline']['overruns']}",
         highlight=False,
     )
+    w = data["warm_exec_us"]
+    cw = data["exec_p50_cold_over_warm"]
+    console.print(
+        f"warm: the same tick back to back ({w['count']} closed-loop ticks), exec p50 "
+        f"{w['p50']:.1f} us; real time / warm = {cw:.1f} x (what the idle time between "
+        "ticks costs on this machine, not the code)" if cw else "warm: n/a", highlight=False)
     console.print(
         f"ring: {r['records_drained']} records drained, {r['records_lost']} lost, "
         f"overflows {r['overflows']}, gaps {r['gaps']}", highlight=False)

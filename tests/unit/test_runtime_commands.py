@@ -53,6 +53,11 @@ def test_bench_loop_json(capsys):
     # the drain process saw every record, in order
     assert d["ring"]["records_drained"] + d["ring"]["records_lost"] == 1000
     assert d["ring"]["records_lost"] == d["ring"]["overflows"] == 0 and d["ring"]["gaps"] == 0
+    # the warm (back-to-back) run: closed-loop ticks only, timed, and not mixed into the
+    # real-time run's histograms (which it shares with the status block)
+    w = d["warm_exec_us"]
+    assert w["count"] == 2800 and 0.0 < w["p50"] <= w["p99"] <= w["max"]
+    assert sum(b["count"] for b in d["histogram_exec_us"]) == 1000
     assert set(d["acceptance"]) == {"zero_overruns", "zero_ring_overflows",
                                     "exec_p99_under_50us", "lateness_p99_within_1_5x_baseline"}
 
