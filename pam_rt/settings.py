@@ -162,6 +162,19 @@ class Settings:
     hal: HalSettings = field(default_factory=lambda: HalSettings(sim=SimSettings()))
     daemon: DaemonSettings = field(default_factory=DaemonSettings)
 
+    def __post_init__(self) -> None:
+        # The manager checks trajectories against control.trajectory, the loop against
+        # safety: wider trajectory limits would let the manager accept what the loop
+        # then refuses (or, worse, disagree about the stop ramp's end).
+        tl, sf = self.control.trajectory, self.safety
+        for key, got, lo, hi in (("angle_min_rad", tl.angle_min_rad, sf.angle_min_rad, None),
+                                 ("angle_max_rad", tl.angle_max_rad, None, sf.angle_max_rad)):
+            if (lo is not None and got < lo) or (hi is not None and got > hi):
+                raise ValueError(
+                    f"control.trajectory.{key} ({got:g} rad) must lie within the soft limits "
+                    f"safety.angle_min_rad..angle_max_rad ({sf.angle_min_rad:g}.."
+                    f"{sf.angle_max_rad:g} rad)")
+
     @property
     def period_s(self) -> float:
         """Loop period, s."""

@@ -68,3 +68,16 @@ def test_defaults_are_a_valid_configuration():
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="file not found"):
         load_settings(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize("key, value", [("angle_min_rad", 0.01), ("angle_max_rad", 1.5)])
+def test_trajectory_limits_must_lie_within_the_safety_limits(key, value):
+    """The manager checks trajectories against control.trajectory, the loop against
+    safety: wider trajectory limits would be accepted by one and refused by the other."""
+    d = _data()
+    d["control"]["trajectory"][key] = value
+    with pytest.raises(ConfigError) as ei:
+        from_mapping(d, Settings, source="sim.yaml")
+    assert f"control.trajectory.{key} ({value:g} rad) must lie within" in str(ei.value)
+    d["control"]["trajectory"][key] = d["safety"][key]  # equal is fine
+    from_mapping(d, Settings, source="sim.yaml")
