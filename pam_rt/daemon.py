@@ -54,6 +54,7 @@ from pam_rt.config import ConfigError, file_hash
 from pam_rt.ipc import AccessPolicy, DaemonError, IpcServer, Peer, resolve_socket_path
 from pam_rt.runtime import recorder as rec
 from pam_rt.runtime.notify import Notifier
+from pam_rt.runtime.rt import keep_off_cpu
 from pam_rt.runtime.shm import TELEMETRY_DTYPE, AckCode, Cmd, ShmSet
 from pam_rt.settings import Settings, load_settings
 
@@ -712,6 +713,9 @@ class Manager:
         self._signalled = None
         prev = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         rc = 0
+        old_mask = keep_off_cpu(self.settings.rt.cpu)  # its drain would cool the loop's caches
+        if old_mask is not None:
+            self.log(6, f"manager keeps off CPU {self.settings.rt.cpu} (the control loop's)")
         try:
             self.shm = ShmSet.create(self.prefix, self.settings.loop.ring_capacity)
             if self.twin_separate:
@@ -737,6 +741,9 @@ class Manager:
             self._shutdown()
             for s, h in prev.items():
                 signal.signal(s, h)
+            if old_mask is not None:
+                with contextlib.suppress(OSError):
+                    os.sched_setaffinity(0, old_mask)
         return rc
 
     def _on_signal(self, signum: int, frame) -> None:  # noqa: ARG002

@@ -67,9 +67,13 @@ def register_bench(bsub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _drain_main(name: str, interval_s: float, stop, conn) -> None:
+def _drain_main(name: str, interval_s: float, stop, conn, loop_cpu=None) -> None:
     """The manager's side: drain the ring periodically, check continuity."""
     import numpy as np
+
+    from pam_rt.runtime.rt import keep_off_cpu
+
+    keep_off_cpu(loop_cpu)  # as the manager does
 
     from pam_rt.runtime.shm import TELEMETRY_DTYPE, TelemetryRing
 
@@ -190,7 +194,8 @@ def run(args) -> int:
         stop = ctx.Event()
         parent, child = ctx.Pipe(duplex=False)
         drain = ctx.Process(target=_drain_main,
-                            args=(shm.ring.name, settings.daemon.drain_interval_s, stop, child),
+                            args=(shm.ring.name, settings.daemon.drain_interval_s, stop, child,
+                                  settings.rt.cpu),
                             daemon=True)
         drain.start()
         if not getattr(args, "json", False):

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 from pam_rt.settings import RtSettings
 
-__all__ = ["RtReport", "RtError", "apply_rt", "revert_rt"]
+__all__ = ["RtReport", "RtError", "apply_rt", "revert_rt", "keep_off_cpu"]
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -81,6 +81,29 @@ class RtReport:
             "gc_frozen": self.gc_frozen,
             "dma_latency_us": self.dma_latency_us,
         }
+
+
+def keep_off_cpu(cpu: int | None) -> set[int] | None:
+    """Restrict this process to every CPU but the control loop's (``rt.cpu``).
+
+    For the processes beside the loop (the manager, the twin, a benchmark's drain): run on
+    the loop's CPU while it sleeps, they refill its caches with their own data (measured
+    with the drain process of ``bench loop``: exec p99 80-87 us kept off, 90-97 us not).
+    Best effort; returns the previous mask if it changed (to restore), else None.
+    Children inherit the mask, and the control process sets its own (a later
+    ``sched_setaffinity`` is not bound by the inherited one).
+    """
+    if cpu is None:
+        return None
+    try:
+        old = os.sched_getaffinity(0)
+        others = old - {cpu}
+        if not others or cpu not in old:
+            return None
+        os.sched_setaffinity(0, others)
+        return old
+    except OSError:
+        return None
 
 
 def _libc():

@@ -32,6 +32,7 @@ import numpy as np
 
 from pam_rt.hal.sim import FAULT_NAMES, SimHal, SimSettings
 from pam_rt.hal.sim_remote import TWIN_STALE_S, RemoteSimHal, TwinLayout, twin_segment_name
+from pam_rt.runtime.rt import keep_off_cpu
 from pam_rt.runtime.shm import _Segment
 from pam_rt.settings import Settings, load_settings
 from pam_rt.twin.params import load_plant
@@ -92,14 +93,7 @@ def _on_signal(signum, frame) -> None:  # noqa: ARG001
 
 
 def _apply_rt(settings: Settings) -> str:
-    if settings.rt.cpu is not None:
-        # keep off the control loop's CPU: sharing it would evict the loop's caches
-        try:
-            others = os.sched_getaffinity(0) - {settings.rt.cpu}
-            if others:
-                os.sched_setaffinity(0, others)
-        except OSError:
-            pass
+    keep_off_cpu(settings.rt.cpu)  # sharing the loop's CPU would evict its caches
     pr = settings.rt.priority - PRIORITY_BELOW_CONTROL
     if settings.rt.priority <= 0 or pr < 1:
         return "default scheduler"

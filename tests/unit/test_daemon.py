@@ -220,14 +220,18 @@ def _settings(tmp_path, text):
 def test_control_process_failing_at_startup_is_a_clear_exit_1(tmp_path, capsys):
     from pam_rt.daemon import Manager
 
-    cfg, st = _settings(tmp_path, """\
-        hal: {backend: sim, sim: {clock: virtual}}
-        daemon: {start_timeout_s: 5.0}
+    cpu = max(os.sched_getaffinity(0))
+    cfg, st = _settings(tmp_path, f"""\
+        hal: {{backend: sim, sim: {{clock: virtual}}}}
+        rt: {{cpu: {cpu}}}
+        daemon: {{start_timeout_s: 5.0}}
     """)
     prefix = f"pamrt_ut_fail_{os.getpid()}"
     m = Manager(cfg, st, socket_path=tmp_path / "s.sock", state_dir=tmp_path / "st",
                 shm_prefix=prefix, control_argv=[sys.executable, "-c", "raise SystemExit(1)"])
+    mask = os.sched_getaffinity(0)
     assert m.run() == 1
+    assert os.sched_getaffinity(0) == mask  # kept off rt.cpu while running, then restored
     err = capsys.readouterr().err
     assert "exited with code 1 before its loop started" in err
     assert not (tmp_path / "s.sock").exists()

@@ -75,3 +75,19 @@ def test_cpu_dma_latency_is_held_while_applied():
     finally:
         revert_rt(rep)
     assert rep._dma_fd is None
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_keep_off_cpu_leaves_the_loop_cpu_and_reports_the_old_mask():
+    from pam_rt.runtime.rt import keep_off_cpu
+
+    before = os.sched_getaffinity(0)
+    cpu = max(before)
+    try:
+        old = keep_off_cpu(cpu)
+        assert old == before
+        assert os.sched_getaffinity(0) == before - {cpu}
+        assert keep_off_cpu(cpu) is None  # already off it: nothing to restore
+    finally:
+        os.sched_setaffinity(0, before)
+    assert keep_off_cpu(None) is None and os.sched_getaffinity(0) == before
