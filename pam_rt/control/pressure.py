@@ -38,6 +38,8 @@ does not make the valve chatter between full vent and fill on sensor noise.
 
 from __future__ import annotations
 
+import math
+
 from pam_rt.twin.mechanism import contraction_m, moment_arm_m
 from pam_rt.twin.muscle import dvolume_ds_m2, volume_m3
 from pam_rt.twin.params import PlantParams
@@ -90,6 +92,10 @@ class PressureController:
         self._rt = g.R_J_per_kgK * g.T_K
         self._patm = g.atmosphere_bar * PA_PER_BAR
         self._ps = v.supply_bar * PA_PER_BAR + self._patm
+        # the flow function's constants (flux_coefficients inlines twin.valve's formula)
+        self._inv_kappa = 1.0 / g.kappa
+        self._psi_k = 2.0 * g.kappa / (g.kappa - 1.0)
+        self._inv_sqrt_rt = 1.0 / math.sqrt(self._rt)
         # Near atmosphere (venting) or near supply (filling) an orifice's flux goes to 0
         # and inverting it would slam the spool to its end for the smallest request; the
         # inversion uses at least the flux at flux_floor_bar of pressure difference. The
@@ -174,11 +180,34 @@ class PressureController:
         return volume_m3(s, mus), dvolume_ds_m2(s, mus) * moment_arm_m(theta, mech)
 
     def flux_coefficients(self, p_bar: float) -> tuple[float, float]:
-        """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p."""
-        p_abs = p_bar * PA_PER_BAR + self._patm
-        g = self._gas
-        cf = mass_flow_kg_s(1.0, self._ps, p_abs, g, self._bcrit)
-        cv = mass_flow_kg_s(1.0, p_abs, self._patm, g, self._bcrit)
+        """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p.
+
+        ``twin.valve.mass_flow_kg_s`` for a unit area, supply -> p and p -> atmosphere,
+        written out here (once per tick: four calls fewer; a test holds them equal).
+        """
+        p = p_bar * PA_PER_BAR + self._patm
+        bc = self._bcrit
+        ik = self._inv_kappa
+        up = self._ps
+        cf = 0.0
+        if up > p:
+            pr = p / up
+            if pr < bc:
+                pr = bc
+            q = pr**ik
+            v = self._psi_k * (q * q - pr * q)
+            if v > 0.0:
+                cf = up * math.sqrt(v) * self._inv_sqrt_rt
+        down = self._patm
+        cv = 0.0
+        if p > down:
+            pr = down / p
+            if pr < bc:
+                pr = bc
+            q = pr**ik
+            v = self._psi_k * (q * q - pr * q)
+            if v > 0.0:
+                cv = p * math.sqrt(v) * self._inv_sqrt_rt
         return cf, cv
 
     def spool_for_flow(self, mdot: float, p_bar: float) -> float:
@@ -225,11 +254,14 @@ class PressureController:
         """
         r = p_d_dot + self.kp * (p_d - p_bar)
         mdot = self.required_mass_flow(r, p_bar, theta, omega)
-        xi = self.spool_for_flow(mdot, p_bar)
-        u = self.volts_for_xi(xi)
-        if u != u:  # NaN input (the supervisor faults on it): never command NaN volts
+        if mdot != mdot:  # a NaN input (the supervisor faults on it): the safe voltage,
+            # said explicitly (the bisection would turn NaN into an end position)
+            xi = mdot
             u = self.plant.valve.safe_voltage_V
             self.saturated = True
+        else:
+            xi = self.spool_for_flow(mdot, p_bar)
+            u = self.volts_for_xi(xi)
         self.r_bar_s = r
         self.mdot_kg_s = mdot
         self.xi = xi

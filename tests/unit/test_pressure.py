@@ -175,3 +175,21 @@ def test_empty_muscle_does_not_make_the_valve_chatter():
     raw = PressureController(PLANT, kp_per_s=40.0, flux_floor_bar=0.0)
     assert raw.step(0.0, 0.0, 0.0, 0.08, 0.0) == 0.0
     assert pc.step(0.0, 0.0, 0.0, 0.08, 0.0) > 4.5
+
+
+def test_flux_coefficients_equal_the_twins_orifice_flow():
+    """flux_coefficients writes twin.valve.mass_flow_kg_s out for speed: the same numbers,
+    choked and subsonic, both orifices, and 0 where the flow would reverse."""
+    from pam_rt.twin.valve import mass_flow_kg_s
+
+    pc = PressureController(PLANT, 40.0)
+    v = PLANT.valve
+    g = v.gas
+    patm = g.atmosphere_bar * 1e5
+    ps = v.supply_bar * 1e5 + patm
+    for p_bar in np.concatenate([np.linspace(-0.5, v.supply_bar + 0.5, 401), [0.0, v.supply_bar]]):
+        p = p_bar * 1e5 + patm
+        cf, cv = pc.flux_coefficients(float(p_bar))
+        assert cf == pytest.approx(mass_flow_kg_s(1.0, ps, p, g, v.flow.b_critical), rel=1e-12)
+        assert cv == pytest.approx(mass_flow_kg_s(1.0, p, patm, g, v.flow.b_critical), rel=1e-12)
+        assert (cf == 0.0) == (p >= ps) and (cv == 0.0) == (p <= patm)
