@@ -252,13 +252,24 @@ class IpcServer:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._remove_stale()
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        # Bound and listening under a temporary name, then renamed into place: the socket
+        # path appears only once connect() succeeds on it (a client that waits for the
+        # file would otherwise hit ECONNREFUSED between bind and listen).
+        tmp = self.path.with_name(f".pam-rt-{os.getpid()}.sock")
+        tmp.unlink(missing_ok=True)
         old = os.umask(0o117)  # the socket is born 0660: no window where others can connect
         try:
-            sock.bind(str(self.path))
+            sock.bind(str(tmp))
         finally:
             os.umask(old)
-        os.chmod(self.path, SOCKET_MODE)
-        sock.listen(16)
+        try:
+            os.chmod(tmp, SOCKET_MODE)
+            sock.listen(16)
+            os.rename(tmp, self.path)
+        except BaseException:
+            sock.close()
+            tmp.unlink(missing_ok=True)
+            raise
         self._sock = sock
         t = threading.Thread(target=self._accept_loop, name="ipc-accept", daemon=True)
         t.start()

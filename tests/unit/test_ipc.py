@@ -245,3 +245,34 @@ def test_client_limit(tmp_path):
         b.close()
     finally:
         srv.close()
+
+
+def test_socket_path_appears_only_once_it_accepts(tmp_path, monkeypatch):
+    """Clients (and the tests' fixtures) wait for the socket file: when it appears, a
+    connect must succeed (bound and listening first, then renamed into place)."""
+    import pam_rt.ipc as ipc
+
+    path = tmp_path / "s.sock"
+    seen = {}
+    real_rename = os.rename
+
+    def rename(src, dst):
+        seen["path_before"] = path.exists()
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        probe.connect(str(src))  # listening already: no ECONNREFUSED
+        probe.close()
+        seen["dst"] = str(dst)
+        real_rename(src, dst)
+
+    monkeypatch.setattr(ipc.os, "rename", rename)
+    srv = IpcServer(path, lambda cmd, args, peer: {"ok": True})
+    srv.start()
+    try:
+        assert seen == {"path_before": False, "dst": str(path)}
+        assert stat.S_IMODE(path.stat().st_mode) == 0o660
+        assert [p.name for p in tmp_path.iterdir()] == ["s.sock"]  # no temporary left
+        with Client(path) as c:
+            assert c.request("anything") == {"ok": True}
+    finally:
+        srv.close()
+    assert not path.exists()
