@@ -180,35 +180,21 @@ class PressureController:
         return volume_m3(s, mus), dvolume_ds_m2(s, mus) * moment_arm_m(theta, mech)
 
     def flux_coefficients(self, p_bar: float) -> tuple[float, float]:
-        """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p.
-
-        ``twin.valve.mass_flow_kg_s`` for a unit area, supply -> p and p -> atmosphere,
-        written out here (once per tick: four calls fewer; a test holds them equal).
-        """
+        """(Phi_fill, Phi_vent) [kg/(s m^2)]: mass flux per effective area at pressure p."""
         p = p_bar * PA_PER_BAR + self._patm
-        bc = self._bcrit
-        ik = self._inv_kappa
-        up = self._ps
-        cf = 0.0
-        if up > p:
-            pr = p / up
-            if pr < bc:
-                pr = bc
-            q = pr**ik
-            v = self._psi_k * (q * q - pr * q)
-            if v > 0.0:
-                cf = up * math.sqrt(v) * self._inv_sqrt_rt
-        down = self._patm
-        cv = 0.0
-        if p > down:
-            pr = down / p
-            if pr < bc:
-                pr = bc
-            q = pr**ik
-            v = self._psi_k * (q * q - pr * q)
-            if v > 0.0:
-                cv = p * math.sqrt(v) * self._inv_sqrt_rt
-        return cf, cv
+        return self._flux(self._ps, p), self._flux(p, self._patm)
+
+    def _flux(self, up: float, down: float) -> float:
+        """``twin.valve.mass_flow_kg_s`` for a unit area, its constants taken once at
+        construction (per tick: two calls instead of four; a test holds them equal)."""
+        if not up > down:
+            return 0.0
+        pr = down / up
+        if pr < self._bcrit:
+            pr = self._bcrit
+        q = pr**self._inv_kappa
+        v = self._psi_k * (q * q - pr * q)
+        return up * math.sqrt(v) * self._inv_sqrt_rt if v > 0.0 else 0.0
 
     def spool_for_flow(self, mdot: float, p_bar: float) -> float:
         """Spool position in [-1, 1] whose net flow at pressure p is mdot (saturating)."""
