@@ -18,6 +18,8 @@ loop:
   hist_bins: 5000                 # bins (5 ms range; the exact max is kept separately)
   status_every_ticks: 10          # status block refresh, ticks
   virtual_speed: 1.0              # hal.sim.clock virtual only: x real time (0 = flat out)
+                                  # paced (0 < speed <= 10): the loop sleeps between ticks and
+                                  # takes rt: as in real time; flat out: default scheduler
 
 rt:
   priority: 80                    # SCHED_FIFO priority of the control process (0 = don't)

@@ -32,7 +32,7 @@ from pam_rt.runtime.control_loop import (
     StopRequest,
 )
 from pam_rt.runtime.loop import MonotonicClock, VirtualClock
-from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt
+from pam_rt.runtime.rt import RtReport, apply_rt, revert_rt, rt_skip_reason
 from pam_rt.runtime.shm import ShmSet
 from pam_rt.runtime.telemetry import publish_startup_failure, publish_waiting_for_device
 from pam_rt.settings import Settings, load_settings
@@ -131,11 +131,12 @@ def main(argv: list[str] | None = None) -> int:
                 except Exception:  # noqa: BLE001
                     pass
             return EXIT_STARTUP
-        if args.no_rt or virtual:
-            # virtual time has no deadlines to keep; a flat-out FIFO loop would starve a CPU
-            why = "--no-rt" if args.no_rt else "virtual clock"
-            rt = RtReport(degraded=False, reasons=[])
-            _log(f"RT set-up not applied ({why})")
+        # a paced virtual loop sleeps between ticks like the rig's: FIFO keeps its wall
+        # time under load; a flat-out one would starve its CPU (rt_skip_reason)
+        why = "--no-rt" if args.no_rt else rt_skip_reason(virtual, settings.loop.virtual_speed)
+        if why is not None:
+            rt = RtReport(degraded=False, reasons=[], skipped=why)
+            _log(f"RT set-up not applied: {why}")
         else:
             try:
                 rt = apply_rt(settings.rt)

@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 
 from pam_rt.settings import RtSettings
 
-__all__ = ["RtReport", "RtError", "apply_rt", "revert_rt", "keep_off_cpu"]
+__all__ = ["RtReport", "RtError", "apply_rt", "revert_rt", "keep_off_cpu", "rt_skip_reason",
+           "MAX_FIFO_VIRTUAL_SPEED"]
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -34,6 +35,36 @@ _TIMERSLACK_NS = 1
 #: PM QoS device: while held open with a value written, CPUs stay out of idle states
 #: whose exit latency exceeds it.
 _DMA_LATENCY_DEV = "/dev/cpu_dma_latency"
+
+
+#: Fastest ``loop.virtual_speed`` at which a virtual-clock loop still gets SCHED_FIFO. The
+#: paced loop sleeps whenever it is 2 ms of plant time ahead of ``speed`` x real time; a
+#: warm virtual tick (plant included) costs about 30 us of a 1 ms period, so at 10x it is
+#: busy about a third of the time and sleeps the rest. Faster, it would rarely sleep, and
+#: a FIFO task that never sleeps starves everything else on its CPU (until the kernel's
+#: RT throttling at 95 %).
+MAX_FIFO_VIRTUAL_SPEED = 10.0
+
+
+def rt_skip_reason(virtual: bool, virtual_speed: float) -> str | None:
+    """Why the control process must stay on the default scheduler, or None to apply the
+    RT set-up (``rt:``).
+
+    Real time: always applied. Virtual clock (``hal.sim.clock: virtual``): applied when
+    the loop is paced (``0 < loop.virtual_speed <= MAX_FIFO_VIRTUAL_SPEED``): it sleeps
+    between ticks as on the rig, and without FIFO a CPU hog makes it lose wall time
+    (measured: a 60 s demo took 127-180 s with a CPU hog on each CPU). Flat out
+    (``virtual_speed: 0``) it never sleeps: a FIFO loop would starve its CPU.
+    """
+    if not virtual:
+        return None
+    if virtual_speed <= 0.0:
+        return "virtual clock flat out (loop.virtual_speed 0): a FIFO loop would starve its CPU"
+    if virtual_speed > MAX_FIFO_VIRTUAL_SPEED:
+        return (f"virtual clock at {virtual_speed:g}x real time (loop.virtual_speed > "
+                f"{MAX_FIFO_VIRTUAL_SPEED:g}): too fast to sleep between ticks, a FIFO loop "
+                "would starve its CPU")
+    return None
 
 
 class RtError(RuntimeError):
@@ -53,6 +84,8 @@ class RtReport:
     gc_frozen: bool = False
     #: /dev/cpu_dma_latency held at this value (us), None if not.
     dma_latency_us: int | None = None
+    #: Why the set-up was not attempted at all (not a refusal: not degraded), else "".
+    skipped: str = ""
     #: For revert_rt.
     _old_policy: int | None = None
     _old_param: int = 0
@@ -60,6 +93,8 @@ class RtReport:
     _dma_fd: int | None = None
 
     def summary(self) -> str:
+        if self.skipped:
+            return f"not applied: {self.skipped}"
         parts = [
             f"SCHED_FIFO {self.priority}" if self.fifo else "default scheduler",
             "mlockall" if self.mlock else "memory not locked",
@@ -82,6 +117,7 @@ class RtReport:
             "affinity": self.affinity,
             "gc_frozen": self.gc_frozen,
             "dma_latency_us": self.dma_latency_us,
+            "skipped": self.skipped,
         }
 
 

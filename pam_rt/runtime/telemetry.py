@@ -101,7 +101,9 @@ class Telemetry:
         st.f8[ST["rate_hz"]] = rate_hz
         st.f8[ST["wall_started"]] = self._wall0
         st.i8[ST["rt_degraded"]] = 1 if rt.degraded else 0
-        st.set_text("rt_reasons", "; ".join(rt.reasons))
+        # a set-up not attempted (virtual clock flat out) is said there too, not degraded
+        st.set_text("rt_reasons", "; ".join(rt.reasons) if rt.reasons else
+                    (f"RT set-up not applied: {rt.skipped}" if rt.skipped else ""))
 
     def record(self, t: float, theta: float, p: float, u: float, v_p: float, v_a: float) -> None:
         """This tick's ring record: loop time ``t``, measured ``theta``, ``p``, the

@@ -42,6 +42,8 @@ class LoopSettings:
     #: Virtual clock only (hal.sim.clock: virtual in the daemon): run at this multiple of
     #: real time; 0 = as fast as the CPU allows. The loop then also waits for the
     #: manager to drain the telemetry ring rather than lose records.
+    #: Paced (0 < speed <= rt.MAX_FIFO_VIRTUAL_SPEED) it takes the rt: set-up as in real
+    #: time; flat out it stays on the default scheduler (pam_rt.runtime.rt.rt_skip_reason).
     virtual_speed: float = spec(default=1.0, ge=0.0, le=1000.0)
 
     def __post_init__(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import subprocess
 import sys
@@ -110,6 +111,7 @@ def test_shutdown_command_and_virtual_clock_process(rig, tmp_path, sim_settings,
         return shm.status.read()["t"] >= t_s
 
     wait_until(lambda: drained_past(2.0), "2 s of virtual time")
+    policy = os.sched_getscheduler(p.pid)
     assert shm.ring.overflows == 0  # back-pressure instead of losing records
     st = shm.status.read()  # virtual time and the loop's own wall clock, one record
     t_before, wall = st["t"], st["wall_updated"] - st["wall_started"]
@@ -120,6 +122,42 @@ def test_shutdown_command_and_virtual_clock_process(rig, tmp_path, sim_settings,
     assert t_before > wall  # virtual time ran faster than the wall clock
     # the virtual-clock process drove its own in-process twin, not the twin process
     assert observer.commanded_voltage() == pytest.approx(safe_v)
+    # flat out it never sleeps: no FIFO (it would starve its CPU), and the status says so
+    assert policy == os.SCHED_OTHER
+    assert st["rt_degraded"] == 0 and "not applied" in st["rt_reasons"]
+    assert "flat out" in st["rt_reasons"]
+
+
+def _fifo_allowed() -> bool:
+    """Whether this process may take SCHED_FIFO (root or RLIMIT_RTPRIO); left as it was."""
+    try:
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, old[0], old[1])
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not allowed here")
+def test_a_paced_virtual_clock_loop_gets_its_rt_priority(rig, tmp_path, sim_settings):
+    """Paced (loop.virtual_speed 1.0: the demo's default) the loop sleeps between ticks,
+    so it takes rt.priority as on the rig: a CPU hog can no longer stretch its wall time."""
+    shm, _, start_control, drain = rig
+    data = to_mapping(sim_settings)
+    data["hal"]["sim"]["clock"] = "virtual"
+    data["loop"]["virtual_speed"] = 1.0
+    cfg = tmp_path / "paced.yaml"
+    dump(data, cfg)
+    p = start_control(cfg)
+    wait_until(lambda: shm.status.read()["t"] > 0.0 and not drain(), "the loop to tick")
+    assert os.sched_getscheduler(p.pid) == os.SCHED_FIFO
+    assert os.sched_getparam(p.pid).sched_priority == sim_settings.rt.priority
+    st = shm.status.read()
+    assert st["rt_degraded"] == 0 and st["rt_reasons"] == ""
+    p.send_signal(signal.SIGTERM)
+    drain()
+    assert p.wait(30) == 0
 
 
 def test_a_controller_that_does_not_fit_refuses_to_start_with_safe_output(

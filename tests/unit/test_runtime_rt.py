@@ -91,3 +91,13 @@ def test_keep_off_cpu_leaves_the_loop_cpu_and_reports_the_old_mask():
     finally:
         os.sched_setaffinity(0, before)
     assert keep_off_cpu(None) is None and os.sched_getaffinity(0) == before
+
+
+def test_rt_skip_reason_applies_rt_to_a_paced_virtual_loop_only():
+    from pam_rt.runtime.rt import MAX_FIFO_VIRTUAL_SPEED, rt_skip_reason
+
+    assert rt_skip_reason(False, 0.0) is None  # real time: always
+    assert rt_skip_reason(True, 1.0) is None  # paced: it sleeps between ticks
+    assert rt_skip_reason(True, MAX_FIFO_VIRTUAL_SPEED) is None
+    assert "flat out" in rt_skip_reason(True, 0.0)
+    assert "too fast" in rt_skip_reason(True, 2 * MAX_FIFO_VIRTUAL_SPEED)
