@@ -241,6 +241,7 @@ def _demo(args: argparse.Namespace) -> int:
                 if not args.json:
                     console.print(f"running [bold]{started['name']}[/] "
                                   f"({started['duration_s']:.1f} s) as run {started['run_id']}")
+                t_run = time.monotonic()
                 if tty:
                     from rich.live import Live
 
@@ -249,6 +250,7 @@ def _demo(args: argparse.Namespace) -> int:
                                              on_status=lambda st: live.update(render_status(st)))
                 else:
                     final = _wait_plain(c, started, quiet=args.json)
+                run_wall_s = time.monotonic() - t_run  # the run's wall time, s
                 status = c.request("status")
                 state_dir = Path(status["state_dir"])
             header, data = recorder.load_run(state_dir, started["run_id"])
@@ -267,6 +269,8 @@ def _demo(args: argparse.Namespace) -> int:
                 "metrics": metrics,
                 "plot": str(png) if png else None, "plot_error": plot_error,
                 "csv": str(csv), "n_ticks": int(len(data)),
+                # from the started run to its end, s (paced: the trajectory's duration)
+                "run_wall_s": run_wall_s, "duration_s": started["duration_s"],
                 "timing_us": status["timing_us"], "overruns": status["overruns"],
                 # the run's own: slots skipped, how many stalls, the longest, s
                 **_run_timing(data, header["rate_hz"]),
@@ -293,7 +297,8 @@ def _demo(args: argparse.Namespace) -> int:
         end = result["end"]
         fault = f" ({end['fault']})" if end.get("fault") else ""
         console.print(f"run {result['run_id']}: {result['n_ticks']} ticks, ended in "
-                      f"{end.get('end_state')}{fault}")
+                      f"{end.get('end_state')}{fault}, {result['run_wall_s']:.1f} s wall for "
+                      f"a {result['duration_s']:.1f} s trajectory", highlight=False)
         console.print(_render_metrics(result["metrics"]))
         tm = result["timing_us"]
         console.print(f"loop ({result['twin']} twin): exec p99 {tm['exec']['p99']:.1f} us, "
