@@ -98,6 +98,11 @@ hal:
     initial_angle_rad: 0.0        # the joint starts hanging at the lower stop
     max_substep_s: 0.001          # longest integrator substep, s
     max_advance_s: 0.1            # realtime: most plant time one update may advance, s
+    priority: 70                  # realtime: SCHED_FIFO priority of the twin process, below
+                                  # rt.priority (0 = default scheduler): it plays hardware
+    frozen_twin_wait_s: 0.15      # realtime: a read finding the twin process frozen by the host
+                                  # waits this long for its next sample, as the rig's hardware
+                                  # read blocks (0 = never), s; below loop.max_gap_s
     perturb:                      # deviations of the simulated rig from its calibration
       force_scale: 1.0            # x muscle force map
       friction_scale: 1.0         # x viscous and Coulomb friction

@@ -26,6 +26,8 @@ word    name                 meaning
 14, 15  read_err, write_err  injected HAL errors still to raise (-1 = until cleared)
 16-19   fault_req_seq, fault_ack_seq, fault_ack_code, fault_lock
 20      shutdown             a client asks the twin process to exit
+21      rt_priority          the twin's SCHED_FIFO priority (0: default scheduler)
+22      substep_ns           the twin loop's step, ns
 ======  ===================  =====================================================
 
 Then a fault request (JSON ``{"op": "inject"|"clear", "name": ..., "kw": {...}}``) and
@@ -61,6 +63,11 @@ TWIN_STALE_CODE = -201003
 #: virtual machine can stall a vCPU for 50-150 ms now and then (docs/realtime.md; the
 #: twin then resumes and catches up); a dead twin is still caught within half a second.
 TWIN_STALE_S = 0.5
+#: A heartbeat unchanged for this many of the twin's steps means its process is not
+#: running (frozen by the host), not merely between two steps.
+FROZEN_AFTER_STEPS = 3
+#: How often a read waiting for a frozen twin looks again, s.
+FROZEN_POLL_S = 5e-5
 
 
 def twin_segment_name(prefix: str) -> str:
@@ -78,6 +85,8 @@ class TwinLayout:
     READ_ERR, WRITE_ERR = 14, 15
     FAULT_REQ_SEQ, FAULT_ACK_SEQ, FAULT_ACK_CODE, FAULT_LOCK = 16, 17, 18, 19
     SHUTDOWN = 20
+    #: The twin's SCHED_FIFO priority (0: the default scheduler), its step in ns.
+    RT_PRIORITY, SUBSTEP_NS = 21, 22
     WORDS = 32
     REQ_OFF = WORDS * 8
     REQ_BYTES = 2048
@@ -126,6 +135,12 @@ class RemoteSimHal(Hal):
     ``stale_s`` (the process died or hangs) or when a ``read_error`` is injected.
     ``io``: ``hal.sim.io``; when enabled, every read and write blocks for a simulated USB
     round trip (:mod:`pam_rt.hal.sim_io`) and the data changes hands halfway through.
+    ``frozen_wait_s`` (``hal.sim.frozen_twin_wait_s``; the control process's): a read that
+    finds the twin's heartbeat unchanged for :data:`FROZEN_AFTER_STEPS` of its steps (its
+    process frozen by the host) waits up to this long for the next sample, as a read of
+    the rig's hardware blocks rather than return an old sample; one that waited in vain
+    does not wait again until the heartbeat moves (a stopped twin is caught as above).
+    ``frozen_waits`` counts the waits, ``frozen_wait_max_s`` is the longest.
     """
 
     name = "sim-remote"
@@ -141,6 +156,7 @@ class RemoteSimHal(Hal):
         attach_timeout_s: float = 10.0,
         safe_on_open: bool = True,
         io: IoSettings | None = None,
+        frozen_wait_s: float = 0.0,
     ):
         super().__init__()
         self.prefix = prefix
@@ -162,6 +178,11 @@ class RemoteSimHal(Hal):
         self._mono = time.monotonic
         #: Simulated I/O time of the reads and writes (None: off).
         self.io = IoModel.from_settings(io)
+        self.frozen_wait_s = float(frozen_wait_s)
+        self._frozen_after_s = 0.0  # FROZEN_AFTER_STEPS of the twin's steps, at open
+        self._gave_up = False
+        self.frozen_waits = 0
+        self.frozen_wait_max_s = 0.0
 
     # -------------------------------------------------------------- lifecycle
     def open(self) -> None:
@@ -191,6 +212,8 @@ class RemoteSimHal(Hal):
         self._ack = np.ndarray((L.ACK_BYTES,), np.uint8, buffer=m.buf, offset=L.ACK_OFF)
         self._hb = int(i[L.HEARTBEAT])
         self._hb_t = time.monotonic()
+        step_s = int(i[L.SUBSTEP_NS]) * 1e-9
+        self._frozen_after_s = FROZEN_AFTER_STEPS * step_s if step_s > 0 else math.inf
         self._open = True
         if self.safe_on_open:
             self.write(self.safe_voltage)
@@ -222,9 +245,13 @@ class RemoteSimHal(Hal):
         if ready != 1:
             raise HalFault("twin process stopped", code=TWIN_STALE_CODE)
         now = self._mono()
+        if hb == self._hb and now - self._hb_t > self._frozen_after_s and self.frozen_wait_s:
+            hb, s1, vp, va, now = self._wait_unfrozen(buf, hb, s1, vp, va, now)
         if hb != self._hb or now - self._last_read > 0.5 * self.stale_s:
             # (a reader that was itself stalled -- the whole machine froze -- restarts the
             # watch instead of blaming the twin)
+            if hb != self._hb:
+                self._gave_up = False
             self._hb = hb
             self._hb_t = now
         elif now - self._hb_t > self.stale_s:
@@ -248,6 +275,28 @@ class RemoteSimHal(Hal):
         out[AI_ANGLE] = self._va
         if io is not None:
             io.end()
+
+    def _wait_unfrozen(self, buf, hb, s1, vp, va, now):
+        """The twin has not stepped for a while: wait (sleeping) for its next sample, up to
+        ``frozen_wait_s``, unless a wait already ran out since it last stepped."""
+        if self._gave_up:
+            return hb, s1, vp, va, now
+        t0 = now
+        end = now + self.frozen_wait_s
+        mono = self._mono
+        while now < end:
+            time.sleep(FROZEN_POLL_S)
+            r, h, s1, vp, va = _unpack_head(buf, _OFF_READY)
+            now = mono()
+            if h != hb or r != 1:
+                hb = h
+                break
+        else:
+            self._gave_up = True  # stopped, not frozen: the stale watch takes it from here
+        self.frozen_waits += 1
+        if now - t0 > self.frozen_wait_max_s:
+            self.frozen_wait_max_s = now - t0
+        return hb, s1, vp, va, now
 
     def _consume_error(self, word: int, what: str) -> None:
         i = self.i
@@ -307,6 +356,7 @@ class RemoteSimHal(Hal):
                 "heartbeat": int(i[L.HEARTBEAT]),
                 "pid": int(i[L.PID]),
                 "running": int(i[L.READY]) == 1,
+                "rt_priority": int(i[L.RT_PRIORITY]),
             }
             if int(i[L.SENSOR_SEQ]) == s1:
                 return d

@@ -55,6 +55,17 @@ class Settings:
                     f"safety.angle_min_rad..angle_max_rad ({sf.angle_min_rad:g}.."
                     f"{sf.angle_max_rad:g} rad)")
 
+        sim = self.hal.sim
+        if sim is not None:
+            # the twin plays hardware beside the loop: the loop keeps the higher priority,
+            # and a read waiting for a frozen twin must not make a timing gap by itself
+            if self.rt.priority > 0 and sim.priority >= self.rt.priority:
+                raise ValueError(f"hal.sim.priority ({sim.priority}) must be below "
+                                 f"rt.priority ({self.rt.priority})")
+            if sim.frozen_twin_wait_s >= self.loop.max_gap_s:
+                raise ValueError(f"hal.sim.frozen_twin_wait_s ({sim.frozen_twin_wait_s:g} s) "
+                                 f"must be below loop.max_gap_s ({self.loop.max_gap_s:g} s)")
+
     @property
     def period_s(self) -> float:
         """Loop period, s."""

@@ -63,3 +63,13 @@ class SimSettings:
     max_advance_s: float = spec(default=0.1, gt=0.0, le=10.0)
     #: Simulated USB I/O time of the control process's reads and writes (off by default).
     io: IoSettings = spec(default_factory=IoSettings)
+    #: Realtime clock: SCHED_FIFO priority of the twin process (1..98; 0 = the default
+    #: scheduler). It plays the rig's hardware, which no scheduler pauses: with FIFO a CPU
+    #: hog cannot starve it. Below ``rt.priority`` (checked); it runs off ``rt.cpu``.
+    priority: int = spec(default=70, ge=0, le=98)
+    #: Realtime clock: a control-process read that finds the twin process not stepping
+    #: (frozen by the host: a VM stalls a vCPU for ~100 ms now and then) waits up to this
+    #: long for its next sample, as a read of the rig's hardware blocks rather than return
+    #: an old sample; the loop then sees a stalled tick, not frozen inputs. 0 = never
+    #: wait. Below ``loop.max_gap_s`` (checked), s.
+    frozen_twin_wait_s: float = spec(default=0.15, ge=0.0, le=10.0)

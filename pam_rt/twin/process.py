@@ -19,8 +19,9 @@ control process at once, and the control process writes the safe voltage on its 
 which a rig's output module would apply too. (The twin cannot tell an orphaning from a
 stop by ``getppid()``: the kernel sends the signal when the forking *thread* exits, while
 the manager's other threads still stand in as the parent.) The process asks
-for SCHED_FIFO 10 levels below the control loop's priority when allowed (the plant must
-keep time too), degraded otherwise.
+for SCHED_FIFO ``hal.sim.priority`` (below the loop's) and locks its memory when allowed
+(it plays hardware, which no scheduler pauses), degraded otherwise, and publishes
+what it got (``RT_PRIORITY``) and its step (``SUBSTEP_NS``) in the segment.
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ from pam_rt.hal.sim import FAULT_NAMES, SimHal
 from pam_rt.hal.sim_faults import check_fault
 from pam_rt.hal.sim_remote import TWIN_STALE_S, RemoteSimHal, TwinLayout, twin_segment_name
 from pam_rt.model.params import load_plant
-from pam_rt.runtime.rt import keep_off_cpu
+from pam_rt.runtime.rt import RtReport, apply_rt, keep_off_cpu
 from pam_rt.runtime.shm import Segment
-from pam_rt.settings import Settings, load_settings
+from pam_rt.settings import RtSettings, Settings, load_settings
 from pam_rt.settings.sim import SimSettings
 
 __all__ = ["command", "attach_remote", "run", "main", "DEFAULT_SUBSTEP_US"]
@@ -52,8 +53,6 @@ DEFAULT_SUBSTEP_US = 250.0
 #: After SIGTERM/SIGINT the twin goes on applying commands until it has applied the safe
 #: voltage, or this long, s.
 STOP_LINGER_S = 3.0
-#: The twin process's FIFO priority is this much below the control loop's.
-PRIORITY_BELOW_CONTROL = 10
 
 
 def command(config_path: str | Path, prefix: str, substep_us: float | None = None) -> list[str]:
@@ -74,12 +73,15 @@ def attach_remote(
     safe_on_open: bool = False,
     stale_s: float = TWIN_STALE_S,
     io: bool = False,
+    frozen_wait: bool = False,
 ) -> RemoteSimHal:
     """An opened :class:`RemoteSimHal` on the twin process of ``prefix``.
 
     By default it does not touch the valve on open (an observer, or the manager's
     fallback connection); ``write_safe()`` drives the safe voltage. ``io``: its reads
     and writes cost the simulated I/O time of ``hal.sim.io`` (as the control process's).
+    ``frozen_wait``: its reads wait for a twin frozen by the host
+    (``hal.sim.frozen_twin_wait_s``, as the control process's).
     """
     if settings is None:
         settings = load_settings(config_path)
@@ -93,6 +95,8 @@ def attach_remote(
         attach_timeout_s=timeout_s,
         safe_on_open=safe_on_open,
         io=settings.hal.sim.io if io and settings.hal.sim is not None else None,
+        frozen_wait_s=(settings.hal.sim.frozen_twin_wait_s
+                       if frozen_wait and settings.hal.sim is not None else 0.0),
     )
     hal.open()
     return hal
@@ -106,16 +110,13 @@ def _on_signal(signum, frame) -> None:  # noqa: ARG001
     _Stop.flag = True
 
 
-def _apply_rt(settings: Settings) -> str:
+def _apply_rt(settings: Settings, sim: SimSettings) -> RtReport:
+    """The twin's own real-time set-up: off the loop's CPU, SCHED_FIFO ``hal.sim.priority``
+    and the memory locked when ``rt.mlock`` (a page fault would freeze the "hardware");
+    what the OS refuses is reported (degraded), never fatal."""
     keep_off_cpu(settings.rt.cpu)  # sharing the loop's CPU would evict its caches
-    pr = settings.rt.priority - PRIORITY_BELOW_CONTROL
-    if settings.rt.priority <= 0 or pr < 1:
-        return "default scheduler"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(pr))
-        return f"SCHED_FIFO {pr}"
-    except OSError as exc:
-        return f"default scheduler (SCHED_FIFO refused: {exc.strerror or exc})"
+    return apply_rt(RtSettings(priority=sim.priority, cpu=None, mlock=settings.rt.mlock,
+                               gc_freeze=False, cpu_dma_latency_us=None), announce=False)
 
 
 def run(settings: Settings, prefix: str, substep_us: float = DEFAULT_SUBSTEP_US,
@@ -141,7 +142,9 @@ def run(settings: Settings, prefix: str, substep_us: float = DEFAULT_SUBSTEP_US,
         i[L.PID] = os.getpid()
         hal.open()
         f[L.U_CMD] = hal.safe_voltage
-        rt = _apply_rt(settings)
+        rt = _apply_rt(settings, sim)
+        i[L.RT_PRIORITY] = rt.priority if rt.fifo else 0
+        i[L.SUBSTEP_NS] = int(round(dt * 1e9))
         tw = hal.twin
         last_cmd = float(f[L.U_CMD])
         last_req = 0
@@ -162,7 +165,8 @@ def run(settings: Settings, prefix: str, substep_us: float = DEFAULT_SUBSTEP_US,
         i[L.MAGIC] = L.MAGIC_VALUE
         i[L.READY] = 1
         if announce:
-            print(f"pam-rt twin[{os.getpid()}]: running ({rt}), {twin_segment_name(prefix)}, "
+            print(f"pam-rt twin[{os.getpid()}]: running ({rt.summary()}), "
+                  f"{twin_segment_name(prefix)}, "
                   f"{1e6 / substep_us:.0f} Hz", file=sys.stderr, flush=True)
         now = time.monotonic
         nxt = now() + dt

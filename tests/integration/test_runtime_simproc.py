@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -126,3 +127,94 @@ def test_sigterm_exits_0_and_unlinks(twin):
 def test_attach_without_a_twin_is_a_clear_error(sim_config, shm_prefix):
     with pytest.raises(HalError, match="not running"):
         twin_process.attach_remote(sim_config, shm_prefix, timeout_s=0.1)
+
+
+def _fifo_allowed() -> bool:
+    """Whether this process may take SCHED_FIFO (root or RLIMIT_RTPRIO); left as it was."""
+    try:
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, old[0], old[1])
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not allowed here")
+def test_the_twin_process_runs_at_its_own_fifo_priority_and_says_so(twin, sim_settings):
+    """It plays hardware no scheduler pauses: hal.sim.priority, published in the segment."""
+    p, hal, _ = twin
+    assert os.sched_getscheduler(p.pid) == os.SCHED_FIFO
+    assert os.sched_getparam(p.pid).sched_priority == sim_settings.hal.sim.priority
+    assert hal.plant_state()["rt_priority"] == sim_settings.hal.sim.priority
+
+
+def test_a_twin_process_priority_of_0_keeps_the_default_scheduler(start_twin, shm_prefix,
+                                                                  sim_settings, tmp_path):
+    from pam_rt.config import dump, to_mapping
+
+    data = to_mapping(sim_settings)
+    data["hal"]["sim"]["priority"] = 0
+    dump(data, tmp_path / "cfs.yaml")
+    p, hal = start_twin(shm_prefix, tmp_path / "cfs.yaml", stderr=subprocess.DEVNULL)
+    assert os.sched_getscheduler(p.pid) == os.SCHED_OTHER
+    assert hal.plant_state()["rt_priority"] == 0
+
+
+def _frozen_reader(prefix: str, sim_settings):
+    """A reader as the control process's: it waits for a twin the host froze."""
+    return twin_process.attach_remote(None, prefix, timeout_s=10.0, settings=sim_settings,
+                                      frozen_wait=True)
+
+
+def test_a_read_waits_for_a_twin_the_host_froze_and_returns_its_fresh_sample(
+        twin, sim_settings):
+    """As a read of the rig's hardware blocks rather than return an old sample: the loop
+    sees one stalled tick, not frozen inputs (which it would latch as STALE_INPUT)."""
+    p, observer, prefix = twin
+    hal = _frozen_reader(prefix, sim_settings)
+    try:
+        out = np.zeros(2)
+        hal.read(out)
+        hb = _heartbeat(observer)
+        freeze_s = 0.05
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGSTOP)
+        cont = threading.Timer(freeze_s, p.send_signal, (signal.SIGCONT,))
+        cont.start()
+        wait_until(lambda: _stopped(p.pid), "the twin to stop", poll_s=0.001)
+        # a tick's reads, 2 ms (>= FROZEN_AFTER_STEPS twin steps) apart: the first may
+        # still find the sample the twin published last before it froze (fresh), then one
+        # blocks until the twin steps again
+        for _ in range(2):
+            time.sleep(0.002)
+            hal.read(out)
+        waited = time.monotonic() - t0
+        cont.join()
+        assert freeze_s * 0.9 <= waited < sim_settings.hal.sim.frozen_twin_wait_s
+        assert _heartbeat(observer) > hb and hal.frozen_waits >= 1
+        assert hal.frozen_wait_max_s >= freeze_s * 0.9
+    finally:
+        hal.close()
+
+
+def test_a_read_waits_once_for_a_stopped_twin_then_no_more(twin, sim_settings):
+    p, _, prefix = twin
+    hal = _frozen_reader(prefix, sim_settings)
+    try:
+        out = np.zeros(2)
+        hal.read(out)
+        p.send_signal(signal.SIGSTOP)
+        wait_until(lambda: _stopped(p.pid), "the twin to stop")
+        t0 = time.monotonic()
+        for _ in range(2):  # (as above) one of them waits frozen_twin_wait_s, in vain
+            time.sleep(0.002)
+            hal.read(out)
+        assert time.monotonic() - t0 >= sim_settings.hal.sim.frozen_twin_wait_s
+        time.sleep(0.002)
+        t0 = time.monotonic()
+        hal.read(out)  # a twin that stays stopped costs no further waits
+        assert time.monotonic() - t0 < 0.05 and hal.frozen_waits == 1
+    finally:
+        p.send_signal(signal.SIGCONT)
+        hal.close()

@@ -84,3 +84,20 @@ def test_trajectory_limits_must_lie_within_the_safety_limits(key, value):
     assert f"control.trajectory.{key} ({value:g} rad) must lie within" in str(ei.value)
     d["control"]["trajectory"][key] = d["safety"][key]  # equal is fine
     from_mapping(d, Settings, source="sim.yaml")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["hal"]["sim"].update(priority=80), "hal.sim.priority (80) must be below "
+                                                    "rt.priority (80)"),
+    (lambda d: d["hal"]["sim"].update(frozen_twin_wait_s=0.25),
+     "hal.sim.frozen_twin_wait_s (0.25 s) must be below loop.max_gap_s (0.25 s)"),
+])
+def test_the_twin_process_stays_below_the_loop(edit, message):
+    """Its FIFO priority below the loop's; a read waiting for it shorter than a gap."""
+    d = _data()
+    edit(d)
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        from_mapping(d, Settings, source="sim.yaml")
+    d["rt"]["priority"] = 0  # no FIFO loop: the twin's priority alone is fine
+    d["hal"]["sim"]["frozen_twin_wait_s"] = 0.1
+    from_mapping(d, Settings, source="sim.yaml")
