@@ -10,6 +10,7 @@ does not run (the twin holds the last valve command, as the NI 9269 would).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -17,13 +18,20 @@ import numpy as np
 from pam_rt.hal.sim_io import describe
 from pam_rt.runtime.loop import PhaseStats, TimingStats
 
-__all__ = ["drain_main", "run_interleaved", "measure_warm", "io_summary"]
+__all__ = ["drain_main", "run_interleaved", "WarmBursts", "io_summary"]
 
 #: Angle the loop holds during the runs, rad.
 HOLD_ANGLE_RAD = 0.5
-#: Ticks of the back-to-back (warm-cache) run, and how many of them are discarded first.
+#: Ticks of the back-to-back (warm-cache) run, over all its bursts, and how many are
+#: discarded first (the hold settling).
 WARM_TICKS = 3000
 WARM_DISCARD = 200
+#: Ticks discarded at the start of each warm burst: they follow a sleep (cold caches).
+BURST_DISCARD = 3
+#: Longest warm burst, s: the twin process holds the last valve command meanwhile (as in
+#: an empty block), and with simulated I/O a lockstep tick costs its round trips in wall
+#: time (about 0.7 ms), so a burst is cut short rather than leave the plant uncontrolled.
+BURST_MAX_S = 0.05
 
 
 def _hist_samples(ph: PhaseStats) -> np.ndarray:
@@ -93,11 +101,128 @@ def drain_main(name: str, interval_s: float, stop, conn, loop_cpu=None, ready=No
     ring.close()
 
 
-def run_interleaved(loop, empty: TimingStats, block_ticks: int, blocks: int) -> int:
+class WarmBursts:
+    """The full tick back to back (no sleep between ticks), in bursts between the
+    real-time blocks: its execution time with warm caches, measured on the same host at
+    the same moments as the real-time run's.
+
+    Lockstep, in this process: a second control loop on a virtual clock against the twin
+    in process (``hal.sim.clock: virtual``, with the configuration's simulated I/O time),
+    so the plant advances one period per tick and the closed loop behaves as in real
+    time. The twin's own work (its step and its sensor sample), which the twin process
+    does in the real-time run, is timed and taken out of each tick (``plant_us``). The
+    loop holds :data:`HOLD_ANGLE_RAD` from its first tick; its first :data:`WARM_DISCARD`
+    ticks (the hold settling) and the first :data:`BURST_DISCARD` of each burst (they
+    follow a sleep: cold) are discarded, and only closed-loop ticks are kept. A burst
+    ends after :data:`BURST_MAX_S` even short of its ticks.
+    """
+
+    def __init__(self, settings, plant, cascade, bursts: int):
+        import dataclasses
+        import os
+        import uuid
+
+        from pam_rt.hal.sim import SimHal
+        from pam_rt.runtime.control_loop import ControlLoop
+        from pam_rt.runtime.loop import VirtualClock
+        from pam_rt.runtime.shm import Cmd, ShmSet
+
+        self.per_burst = max(BURST_DISCARD + 1, -(-WARM_TICKS // max(1, bursts)))
+        n = self.per_burst * max(1, bursts) + WARM_DISCARD
+        self.ns = np.zeros(n, np.int64)
+        self.plant_ns = np.zeros(n, np.int64)
+        self.keep = np.zeros(n, bool)
+        self.n = 0
+        self.bursts = 0
+        sim = dataclasses.replace(settings.hal.sim, clock="virtual")
+        self.hal = SimHal(plant, sim, settings.period_s)
+        self.hal.open()
+        self._in_plant = 0
+        tw = self.hal.twin
+        clock = time.perf_counter_ns
+
+        def timed(fn):  # the twin's work (the twin process's, in real time) is timed apart
+            def call(*a) -> None:
+                t0 = clock()
+                fn(*a)
+                self._in_plant += clock() - t0
+            return call
+
+        tw.step = timed(tw.step)
+        tw.sample_volts = timed(tw.sample_volts)
+        self.shm = ShmSet.create(f"pambw_{os.getpid()}_{uuid.uuid4().hex[:6]}", settings.loop)
+        self.loop = ControlLoop(settings, plant, self.hal, self.shm, VirtualClock(),
+                                cascade=cascade)
+        self.shm.mailbox.post(Cmd.HOLD, [HOLD_ANGLE_RAD])
+        self.loop.start()
+        # the hold settles first (as the real-time run's, which starts from rest too)
+        self._run(WARM_DISCARD, discard=WARM_DISCARD)
+
+    def _run(self, ticks: int, discard: int) -> None:
+        clock = time.perf_counter_ns
+        lp = self.loop
+        i = self.n
+        end = clock() + int(BURST_MAX_S * 1e9)
+        for k in range(ticks):
+            if k > discard and clock() > end:
+                break
+            self._in_plant = 0
+            t0 = clock()
+            lp.tick()
+            self.ns[i] = clock() - t0 - self._in_plant
+            self.plant_ns[i] = self._in_plant
+            self.keep[i] = k >= discard and lp.sup.closed_loop
+            i += 1
+        self.n = i
+
+    def burst(self) -> None:
+        """One burst of :attr:`per_burst` ticks back to back."""
+        self._run(self.per_burst, discard=BURST_DISCARD)
+        self.bursts += 1
+
+    def close(self) -> None:
+        try:
+            self.hal.close()
+        finally:
+            self.shm.close()
+
+    def summary(self) -> dict:
+        n = self.n
+        keep = self.keep[:n]
+        us = self.ns[:n][keep] / 1000.0
+        pl = self.plant_ns[:n][keep] / 1000.0
+        lp = self.loop
+        out = {"ticks": n, "bursts": self.bursts, "per_burst": self.per_burst,
+               "discarded": int(n - keep.sum()), "count": int(us.size),
+               "end_state": lp.sup.state.name, "fault_reason": lp.sup.fault_reason,
+               "plant_us": {"p50": float(np.percentile(pl, 50)) if pl.size else 0.0,
+                            "p99": float(np.percentile(pl, 99)) if pl.size else 0.0}}
+        if us.size == 0:
+            return {"exec_us": {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}, **out}
+        return {"exec_us": {"p50": float(np.percentile(us, 50)),
+                            "p99": float(np.percentile(us, 99)),
+                            "p999": float(np.percentile(us, 99.9)), "max": float(us.max())},
+                **out}
+
+
+def _skip_past(ex) -> None:
+    """Re-anchor the executor's grid after the bench's own work (a warm burst): the slots
+    it took are neither missed nor a gap, and no period spans it."""
+    now = ex.clock.now()
+    if now > ex.next - ex.period * 0.5:  # keep half a period for the wake-up
+        k = int((now - ex.next) / ex.period) + 1
+        ex.next += k * ex.period
+        ex.slot += k
+    ex.prev_wake = math.nan
+
+
+def run_interleaved(loop, empty: TimingStats, block_ticks: int, blocks: int,
+                    warm: WarmBursts | None = None) -> int:
     """Run ``blocks`` blocks of ``block_ticks`` full ticks of ``loop`` (a
     :class:`~pam_rt.runtime.control_loop.ControlLoop`, not started), each followed by as
-    many empty ticks counted into ``empty``. Returns the loop's exit code (its safe
-    output on every way out is :meth:`ControlLoop.run`'s)."""
+    many empty ticks counted into ``empty`` and then, with ``warm``, one warm burst (off
+    the grid: :func:`_skip_past`). Returns the loop's exit code (its safe output on every
+    way out is :meth:`ControlLoop.run`'s)."""
     ex = loop.ex
     full = ex.stats
     n = [0]
@@ -114,79 +239,8 @@ def run_interleaved(loop, empty: TimingStats, block_ticks: int, blocks: int) -> 
                 ex.done()
         finally:
             ex.stats = full
+        if warm is not None:
+            warm.burst()
+            _skip_past(ex)
 
     return loop.run(ticks=total, on_tick=after_tick)
-
-
-def measure_warm(settings, plant, cascade) -> dict:
-    """The full tick back to back (no sleep between ticks): its execution time with warm
-    caches, to compare with the real-time run's.
-
-    Lockstep, in this process: the control loop on a virtual clock against the twin in
-    process (``hal.sim.clock: virtual``, with the configuration's simulated I/O time), so
-    the plant advances one period per tick and the closed loop behaves as in real time
-    (nothing is opened: every supervisor check runs and passes). The twin's own work
-    (its step and its sensor sample), which the twin process does in the real-time run,
-    is timed and taken out of each tick (reported as ``plant_us``). The loop holds
-    :data:`HOLD_ANGLE_RAD` from the first tick; the first :data:`WARM_DISCARD` ticks are
-    discarded, the rest timed.
-    """
-    import dataclasses
-    import os
-    import uuid
-
-    from pam_rt.hal.sim import SimHal
-    from pam_rt.runtime.lockstep import run_lockstep
-    from pam_rt.runtime.shm import Cmd, ShmSet
-
-    sim = dataclasses.replace(settings.hal.sim, clock="virtual")
-    hal = SimHal(plant, sim, settings.period_s)
-    ns = np.zeros(WARM_TICKS, np.int64)
-    plant_ns = np.zeros(WARM_TICKS, np.int64)
-    closed = np.zeros(WARM_TICKS, bool)
-    clock = time.perf_counter_ns
-    k = [0, clock(), None, 0]  # ticks run, time of the last call, state, plant ns in tick
-    tw = hal.twin
-
-    def timed(fn):  # the twin's work (the twin process's, in real time) is timed apart
-        def call(*a) -> None:
-            t0 = clock()
-            fn(*a)
-            k[3] += clock() - t0
-        return call
-
-    tw.step = timed(tw.step)
-    tw.sample_volts = timed(tw.sample_volts)
-
-    def on_tick(lp) -> None:  # the time between two calls is one tick (+ this call)
-        now = clock()
-        i = k[0]
-        plant_ns[i] = k[3]
-        ns[i] = now - k[1] - k[3]
-        closed[i] = lp.sup.closed_loop
-        k[0] += 1
-        k[1] = now
-        k[2] = lp.sup.state
-        k[3] = 0
-
-    shm = ShmSet.create(f"pambw_{os.getpid()}_{uuid.uuid4().hex[:6]}", settings.loop)
-    try:
-        shm.mailbox.post(Cmd.HOLD, [HOLD_ANGLE_RAD])
-        k[1] = clock()
-        loop = run_lockstep(settings, WARM_TICKS, plant=plant, hal=hal, shm=shm,
-                            cascade=cascade, on_tick=on_tick)
-    finally:
-        shm.close()
-    ran = k[0]
-    keep = closed[WARM_DISCARD:ran]
-    us = ns[WARM_DISCARD:ran][keep] / 1000.0  # closed-loop ticks only, as in real time
-    pl = plant_ns[WARM_DISCARD:ran][keep] / 1000.0
-    out = {"ticks": ran, "discarded": min(ran, WARM_DISCARD), "count": int(us.size),
-           "end_state": None if k[2] is None else k[2].name,
-           "fault_reason": loop.sup.fault_reason,
-           "plant_us": {"p50": float(np.percentile(pl, 50)) if pl.size else 0.0,
-                        "p99": float(np.percentile(pl, 99)) if pl.size else 0.0}}
-    if us.size == 0:
-        return {"exec_us": {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}, **out}
-    return {"exec_us": {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-                        "p999": float(np.percentile(us, 99.9)), "max": float(us.max())}, **out}

@@ -6,8 +6,9 @@ drained by a second process every ``daemon.drain_interval_s`` (as the manager do
 set-up applied when allowed, the configuration's simulated I/O time (``hal.sim.io``).
 The full tick (RemoteSimHal read, calibration, supervisor, cascade in HOLD, write,
 telemetry record, status, mailbox) and the empty tick alternate in blocks of
-``--block-seconds`` on one deadline grid, so both see the same host; then the same full
-tick runs back to back in lockstep (the twin in process) for its warm-cache cost.
+``--block-seconds`` on one deadline grid, so both see the same host; after each empty
+block, a burst of the same full tick back to back in lockstep (the twin in process)
+measures its warm-cache cost on that same host.
 
 Reported, with pass/fail marks against the targets (docs/realtime.md), never asserted:
 lateness p99 full/empty <= 1.2, overrun rate full <= empty + 0.1 per s, execution time
@@ -32,9 +33,9 @@ from rich.table import Table
 
 from pam_rt.commands._bench_loop_run import (
     HOLD_ANGLE_RAD,
+    WarmBursts,
     drain_main,
     io_summary,
-    measure_warm,
     run_interleaved,
 )
 from pam_rt.commands._common import CommandError, console, emit
@@ -122,6 +123,7 @@ def run(args) -> int:
         from pam_rt.control.factory import build_cascade
 
         cascade = build_cascade(plant, settings.control, 1.0 / rate)
+        warm_cascade = build_cascade(plant, settings.control, 1.0 / rate)  # its own state
     except Exception as exc:  # noqa: BLE001 - ControllerError / ConfigError, one line
         raise CommandError(f"cannot build the controller at {rate:g} Hz: {exc} (--controller "
                            "FILE: one designed for that rate, see pam-rt synth)") from None
@@ -132,12 +134,12 @@ def run(args) -> int:
     prefix = f"pambench_{os.getpid()}_{uuid.uuid4().hex[:6]}"
     shm = ShmSet.create(prefix, settings.loop)
     empty = TimingStats(HIST_BIN_US, HIST_BINS)
-    twin = hal = drain = stop = None
+    twin = hal = drain = stop = warm = None
     try:
         twin = subprocess.Popen(twin_process.command(args.config, prefix),
                                 stderr=subprocess.DEVNULL)
         hal = twin_process.attach_remote(None, prefix, timeout_s=20.0, settings=settings,
-                                         safe_on_open=True, io=True)
+                                         safe_on_open=True, io=True, frozen_wait=True)
         ctx = mp.get_context("fork")  # before the RT set-up: the child must not inherit it
         stop = ctx.Event()
         attached = ctx.Event()
@@ -149,18 +151,20 @@ def run(args) -> int:
         drain.start()
         if not getattr(args, "json", False):
             console.print(f"bench loop: {args.seconds:g} s at {rate:g} Hz, full and empty "
-                          f"tick alternating every {block / rate:g} s (twin process + drain "
-                          "process running), then the warm run ...", highlight=False)
+                          f"tick alternating every {block / rate:g} s, a warm burst after each "
+                          "empty block (twin process + drain process running) ...",
+                          highlight=False)
         if not attached.wait(DRAIN_ATTACH_TIMEOUT_S):
             raise CommandError(f"the drain process did not attach to the ring within "
                                f"{DRAIN_ATTACH_TIMEOUT_S:g} s")
+        warm = WarmBursts(settings, plant, warm_cascade, blocks)
         rep = rt_begin(settings, args.no_rt)
         rt_info = rep.as_dict()
         try:
             loop = ControlLoop(settings, plant, hal, shm, MonotonicClock(), cascade=cascade,
                                rt_report=rep)
             seq = shm.mailbox.post(Cmd.HOLD, [HOLD_ANGLE_RAD])
-            rc = run_interleaved(loop, empty, block, blocks)
+            rc = run_interleaved(loop, empty, block, blocks, warm)
             st = loop.stats
             full = {
                 "lateness_us": phase_summary(st.lateness),
@@ -180,10 +184,11 @@ def run(args) -> int:
             stop.set()
             drained = parent.recv() if parent.poll(10.0) else None
             drain.join(5)
-            warm = measure_warm(settings, plant, cascade)
         finally:
             rt_end(rep)
     finally:
+        if warm is not None:
+            warm.close()
         if stop is not None:
             stop.set()
         if hal is not None:
@@ -212,8 +217,9 @@ def run(args) -> int:
         "empty": {"lateness_us": phase_summary(empty.lateness),
                   "period_us": phase_summary(empty.period), **tick_kind(empty, 1.0 / rate)},
         "full": full,
-        #: the same tick back to back in lockstep (no sleep between ticks)
-        "warm": warm,
+        #: the same tick back to back in lockstep (no sleep between ticks), one burst
+        #: after each empty block
+        "warm": warm.summary(),
         "io": io,
         "ring": _ring(drained, n_full, blocks),
         #: ticks flagged as overrun in the telemetry (first 50): where the misses happened
@@ -309,8 +315,8 @@ def render(data: dict) -> None:
     console.print(f"full tick ended in {f['final_state']}"
                   + (f" ({f['fault_reason']}; {data['ring']['fault_ticks']} ticks run in "
                      "FAULT)" if f["fault_reason"] else "")
-                  + f"; warm: {w['ticks']} ticks in lockstep, the first {w['discarded']} "
-                  f"discarded, {w['count']} closed-loop ticks timed, ended in "
+                  + f"; warm: {w['ticks']} ticks in lockstep in {w['bursts']} bursts, "
+                  f"{w['discarded']} discarded, {w['count']} closed-loop ticks timed, ended in "
                   f"{w['end_state']} (the twin's own work, p50 {w['plant_us']['p50']:.1f} us, "
                   "taken out)",
                   highlight=False)

@@ -51,13 +51,14 @@ def test_latency_human_output(capsys):
 
 
 def _bench_config(path, tmp_path) -> str:
-    """``path`` with limits a loaded machine cannot trip: without RT, with a CPU hog on
-    each CPU, the loop overruns and the twin process starves for half a second (measured:
-    FAULT "inputs frozen ... for 0.619 s"). Either is the host's doing, not the bench's,
-    and the only right end is then still the loop letting go (IDLE)."""
+    """``path`` with an overrun budget a loaded machine cannot trip: without RT (--no-rt),
+    with a CPU hog on each CPU, the loop overruns, which is the host's doing, not the
+    bench's, and the only right end is then still the loop letting go (IDLE).
+    safety.stale_input_s stays as configured: the twin process runs at its own FIFO
+    priority (hal.sim.priority), and a read waits for a twin the host froze
+    (hal.sim.frozen_twin_wait_s) instead of returning frozen inputs."""
     cfg = with_checkout_paths(load_raw(path))
     cfg["loop"]["overrun_budget"] = 100000
-    cfg["safety"]["stale_input_s"] = 10.0
     dump(cfg, tmp_path / "bench.yaml")
     return str(tmp_path / "bench.yaml")
 
@@ -75,8 +76,9 @@ def test_bench_loop_json(capsys, tmp_path, sim_config):
     assert f["final_state"] == "IDLE" and f["fault_reason"] == "", f
     assert f["exec_us"]["count"] == 1000 and f["exec_us"]["p50"] > 0
     assert e["lateness_us"]["count"] == 1000 and f["lateness_us"]["count"] == 1000
-    # every wake-up but the first has a period, across the block boundaries too
-    assert f["period_us"]["count"] + e["period_us"]["count"] == 1999
+    # every wake-up but the first has a period, across the block boundaries too, except
+    # the first after each of the 3 warm bursts between blocks (the bench's own work)
+    assert f["period_us"]["count"] + e["period_us"]["count"] == 1999 - 3
     assert f["io_read_us"]["count"] == f["io_write_us"]["count"] == 1000
     for kind in (e, f):
         assert kind["overrun_rate_hz"] == pytest.approx(kind["overruns"] / 1.0)
@@ -88,10 +90,15 @@ def test_bench_loop_json(capsys, tmp_path, sim_config):
     assert r["unexpected_gaps"] == 0 and r["fault_ticks"] == 0
     # a tick the telemetry flags as late is one the loop counted as an overrun
     assert len(d["overrun_ticks"]) <= min(50, f["overruns"])
-    # the warm (back-to-back) run in lockstep: a consistent plant, so every tick after
-    # the discarded ones is a closed-loop tick, timed, and the loop still holds at the end
+    # the warm (back-to-back) run in lockstep, one burst after each empty block (the same
+    # host as the real-time blocks): a consistent plant, so every tick after the discarded
+    # ones (the hold settling, the first few of each burst) is a closed-loop tick, timed,
+    # and the loop still holds at the end
     w = d["warm"]
-    assert (w["ticks"], w["discarded"], w["count"]) == (3000, 200, 2800), w
+    assert (w["bursts"], w["per_burst"], w["discarded"]) == (4, 750, 200 + 4 * 3), w
+    # (a burst is cut at BURST_MAX_S: a loaded host may not fit 750 ticks in it)
+    assert 200 + 4 * 10 <= w["ticks"] <= 200 + 4 * 750, w
+    assert w["count"] == w["ticks"] - w["discarded"], w
     assert w["end_state"] == "HOLD" and w["fault_reason"] == "", w
     assert 0.0 < w["exec_us"]["p50"] <= w["exec_us"]["p99"] <= w["exec_us"]["max"]
     assert sum(b["count"] for b in d["histogram_exec_us"]) == 1000
@@ -125,7 +132,10 @@ def test_bench_loop_on_the_simulated_usb_rig(capsys, tmp_path):
     for name in ("read", "write"):
         assert d["io"][name]["fixed_us"] >= 245.0 and d["io"][name]["calls"] == 125
         assert d["io"][name]["model_stalls"] >= 0
-    assert d["warm"]["count"] == 2800 and d["warm"]["end_state"] == "HOLD", d["warm"]
+    w = d["warm"]
+    # each burst cut at BURST_MAX_S (a lockstep tick pays its simulated round trips)
+    assert w["bursts"] == 5 and w["count"] == w["ticks"] - w["discarded"] > 5 * 20, w
+    assert w["end_state"] == "HOLD", w
 
 
 def test_bench_loop_refuses_a_rate_the_controller_was_not_designed_for(capsys):
