@@ -107,7 +107,11 @@ hal:
     open_retry_s: 60.0            # start-up: wait this long for a lost/absent chassis to enumerate, s
     hw_check:
       cycles: 100000              # read+write cycles timed by `pam-rt hw-check`
-      margin_frac: 0.5            # recommend a rate only if p99.9 round trip <= this x period
+      margin_frac: 0.5            # accept a rate only if the p99 tick (round trip + compute_us)
+                                  # <= this x period and its stalls stay tolerable (see below)
+      compute_us: 150.0           # the tick's work beside its I/O, added to each round trip, us
+      max_overrun_rate_hz: 1.0    # overruns per s the rate's stalls may cost (with
+                                  # loop.overrun_budget consecutive and loop.max_gap_s), 1/s
       candidate_rates_hz: [1000.0, 500.0, 400.0, 250.0, 200.0, 100.0, 50.0]
 
 daemon:

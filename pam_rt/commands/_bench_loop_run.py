@@ -30,8 +30,9 @@ WARM_DISCARD = 200
 BURST_DISCARD = 3
 #: Longest warm burst, s: the twin process holds the last valve command meanwhile (as in
 #: an empty block), and with simulated I/O a lockstep tick costs its round trips in wall
-#: time (about 0.7 ms), so a burst is cut short rather than leave the plant uncontrolled.
-BURST_MAX_S = 0.05
+#: time (about 0.7 ms), so a burst is cut short rather than leave the plant uncontrolled
+#: (measured: a 0.4 s burst after a 0.1 s empty block let the muscle fill to 6 bar).
+BURST_MAX_S = 0.1
 
 
 def _hist_samples(ph: PhaseStats) -> np.ndarray:
@@ -75,6 +76,7 @@ def drain_main(name: str, interval_s: float, stop, conn, loop_cpu=None, ready=No
     max_batch = 0
     fault_ticks = 0  # records of ticks with a fault latched (not the closed-loop tick)
     overrun_ticks: list[int] = []
+    run = max_run = 0  # consecutive overrun ticks (a gap in the ticks ends a run)
     while True:
         stopping = stop.is_set()
         while True:
@@ -82,6 +84,7 @@ def drain_main(name: str, interval_s: float, stop, conn, loop_cpu=None, ready=No
             if k == 0:
                 break
             ticks = buf["tick"][:k]
+            last_before = last
             if last >= 0 and int(ticks[0]) != last + 1:
                 gaps += 1
             gaps += int(np.count_nonzero(np.diff(ticks) != 1))
@@ -90,13 +93,16 @@ def drain_main(name: str, interval_s: float, stop, conn, loop_cpu=None, ready=No
                 late = ticks[(buf["flags"][:k] & 2) != 0]
                 overrun_ticks.extend(int(x) for x in late[: 50 - len(overrun_ticks)])
             fault_ticks += int(np.count_nonzero(buf["fault"][:k]))
+            run, max_run = _overrun_runs(ticks, (buf["flags"][:k] & 2) != 0, last_before,
+                                         run, max_run)
             n += k
             max_batch = max(max_batch, k)
         if stopping:
             break
         time.sleep(interval_s)
     conn.send({"records": n, "gaps": gaps, "overflows": ring.overflows, "max_batch": max_batch,
-               "overrun_ticks": overrun_ticks, "fault_ticks": fault_ticks})
+               "overrun_ticks": overrun_ticks, "fault_ticks": fault_ticks,
+               "max_consecutive_overruns": max_run})
     conn.close()
     ring.close()
 
@@ -214,6 +220,22 @@ def _skip_past(ex) -> None:
         ex.next += k * ex.period
         ex.slot += k
     ex.prev_wake = math.nan
+
+
+def _overrun_runs(ticks: np.ndarray, over: np.ndarray, last: int, run: int,
+                  max_run: int) -> tuple[int, int]:
+    """Carry the run of consecutive overrun ticks over one batch of records (``last``:
+    the tick before the batch, -1 none); a tick that does not follow its predecessor
+    (an empty block between) starts a new run. Offline, in the drain process."""
+    prev = last
+    for t, o in zip(ticks.tolist(), over.tolist(), strict=True):
+        if t != prev + 1:
+            run = 0
+        run = run + 1 if o else 0
+        if run > max_run:
+            max_run = run
+        prev = t
+    return run, max_run
 
 
 def run_interleaved(loop, empty: TimingStats, block_ticks: int, blocks: int,

@@ -228,6 +228,7 @@ def run(args) -> int:
         "histogram_exec_us": hist_exec,
     }
     data["ratios"], data["targets"] = _judge(data)
+    data["rate_rule"] = _rate_rule(data, settings)
     emit(args, data, lambda: render(data))
     return 0
 
@@ -235,8 +236,10 @@ def run(args) -> int:
 def _ring(drained: dict | None, n_full: int, blocks: int) -> dict:
     if drained is None:
         return {"overflows": None, "records_drained": None, "records_lost": None,
+                "max_consecutive_overruns": None,
                 "gaps": None, "unexpected_gaps": None, "max_batch": None, "fault_ticks": None}
     return {"overflows": drained["overflows"], "records_drained": drained["records"],
+            "max_consecutive_overruns": drained["max_consecutive_overruns"],
             # full ticks run with a fault latched (valve safe, no cascade): a host that
             # froze the twin process for safety.stale_input_s ends the closed loop early
             "fault_ticks": drained["fault_ticks"],
@@ -244,6 +247,20 @@ def _ring(drained: dict | None, n_full: int, blocks: int) -> dict:
             # every empty block between two full ones makes one gap in the ticks
             "unexpected_gaps": drained["gaps"] - (blocks - 1),
             "max_batch": drained["max_batch"]}
+
+
+def _rate_rule(d: dict, settings) -> dict:
+    """hw-check's acceptance rule (:mod:`pam_rt.commands._rate_rule`) on what the full
+    tick's loop counted itself: does this rate fit the (simulated) rig's tick?"""
+    from pam_rt.commands._rate_rule import RateRule, judge_rate
+    from pam_rt.settings.daqmx import HwCheckSettings
+
+    f = d["full"]
+    hw = settings.hal.daqmx.hw_check if settings.hal.daqmx is not None else HwCheckSettings()
+    consecutive = d["ring"].get("max_consecutive_overruns")
+    return judge_rate(d["rate_hz"], f["exec_us"]["p99"] * 1e-6, f["overrun_rate_hz"] or 0.0,
+                      consecutive if consecutive is not None else f["overruns"],
+                      f["largest_gap_s"] or 0.0, RateRule.from_settings(settings, hw))
 
 
 def _div(a, b):
@@ -349,4 +366,7 @@ def render(data: dict) -> None:
     tt.add_row("ring overflows / lost records = 0", "{} / {}".format(*x["measured"]),
                _ok(x["met"]))
     console.print(tt)
+    rr = data["rate_rule"]
+    console.print(f"rate rule (as hw-check): {data['rate_hz']:g} Hz "
+                  + ("[green]fits[/]" if rr["ok"] else f"[bold red]does not fit[/]: {rr['why']}"))
     render_histogram(data["histogram_exec_us"], "execution time (full tick)")

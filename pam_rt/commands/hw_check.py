@@ -4,8 +4,11 @@ Lists the NI-DAQmx devices, checks the chassis and the two modules (type, chassi
 slot) against ``hal.daqmx``, reads each transducer once (volts and engineering units
 via calibration/sensors.yaml), times ``cycles`` read+write round trips (the valve is
 written its safe voltage every cycle, so nothing moves) and recommends the highest
-candidate loop rate whose period leaves margin: p99.9 round trip <= margin_frac x
-period. The read and the write are also described as the simulated rig's I/O model
+candidate loop rate that the rate rule accepts (:mod:`pam_rt.commands._rate_rule`: the
+p99 tick, round trip + ``hw_check.compute_us``, within ``margin_frac`` of the period, and
+the stalls, replayed in order on the rate's grid, within the overrun budget, the largest
+gap and the overrun rate the loop tolerates). The read and the write are also described
+as the simulated rig's I/O model
 (``hal.sim.io``) is: fixed part, jitter, stalls (:func:`pam_rt.hal.sim_io.describe`), so
 ``pam-rt bench loop --config config/sim_usb.yaml`` can be set to what the rig does.
 Exit 0 only if everything checks out (layout, plausible readings, configured
@@ -116,9 +119,20 @@ def round_trip_stats(dt_s: np.ndarray) -> dict[str, float]:
     }
 
 
-def recommend_rate(p999_s: float, candidates_hz: tuple[float, ...], margin_frac: float):
-    """Highest candidate rate whose period is at least p99.9 / margin_frac (None if none)."""
-    fits = [r for r in candidates_hz if p999_s <= margin_frac / r]
+def judge_rates(tick_s: np.ndarray, settings, hw) -> tuple[dict[float, dict], dict]:
+    """The rate rule (:func:`pam_rt.commands._rate_rule.judge_samples`) for every candidate
+    rate and for ``loop.rate_hz``, on ticks of busy time ``tick_s`` [s] in time order."""
+    from pam_rt.commands._rate_rule import RateRule, judge_samples
+
+    rule = RateRule.from_settings(settings, hw)
+    per = {r: judge_samples(tick_s, r, rule) for r in hw.candidate_rates_hz}
+    conf = settings.loop.rate_hz
+    return per, per[conf] if conf in per else judge_samples(tick_s, conf, rule)
+
+
+def recommend_rate(verdicts: dict[float, dict]) -> float | None:
+    """Highest candidate rate the rule accepts (None if none)."""
+    fits = [r for r, v in verdicts.items() if v["ok"]]
     return max(fits) if fits else None
 
 
@@ -193,9 +207,10 @@ def hw_check(
             revert_rt(rep)
     stats = round_trip_stats(dt)
     run_s = cycles * settings.period_s
-    rec = recommend_rate(stats["p99_9_us"] * 1e-6, daqmx.hw_check.candidate_rates_hz,
-                         daqmx.hw_check.margin_frac)
-    rate_ok = stats["p99_9_us"] * 1e-6 <= daqmx.hw_check.margin_frac / settings.loop.rate_hz
+    hw = daqmx.hw_check
+    verdicts, conf = judge_rates(dt + hw.compute_us * 1e-6, settings, hw)
+    rec = recommend_rate(verdicts)
+    rate_ok = conf["ok"]
     report.update(
         sensors=readings,
         round_trip=stats,
@@ -208,6 +223,11 @@ def hw_check(
             "affinity": rep.affinity, "degraded": rep.degraded, "reasons": list(rep.reasons)},
         recommended_rate_hz=rec,
         configured_rate_ok=rate_ok,
+        # the rate rule at loop.rate_hz (checks with limit / measured / ok, the replay),
+        # and whether it accepts each candidate rate
+        rate_rule=conf,
+        candidate_rates_ok={f"{r:g}": v["ok"] for r, v in verdicts.items()},
+        compute_us=hw.compute_us,
         ok=bool(rate_ok and all(r["plausible"] for r in readings.values())),
     )
     return report
@@ -328,13 +348,17 @@ def _render(r: dict[str, Any]) -> None:
         rec = r["recommended_rate_hz"]
         pct = round(100 * r["margin_frac"])
         console.print(
-            f"recommended loop rate: [bold]{rec:g} Hz[/] (p99.9 <= {pct} % of the period)"
-            if rec
-            else f"[bold red]no candidate rate keeps p99.9 within {pct} % of its period[/]"
-        )
+            f"recommended loop rate: [bold]{rec:g} Hz[/] (p99 tick, round trip + "
+            f"{r['compute_us']:g} us, <= {pct} % of the period; stalls within the overrun "
+            "budget, gap and rate)" if rec
+            else "[bold red]no candidate rate passes the rate rule[/]", highlight=False)
+        rule = r["rate_rule"]
+        rp = rule["replay"]
         console.print(
             f"configured loop.rate_hz: {r['configured_rate_hz']:g} Hz "
-            f"{_mark(r['configured_rate_ok'])}"
-        )
+            f"{_mark(r['configured_rate_ok'])}: {rp['overruns']} overruns "
+            f"(at most {rp['max_consecutive_overruns']} in a row), largest gap "
+            f"{rp['largest_gap_s'] * 1e3:.1f} ms" + (f" -- {rule['why']}" if rule["why"] else ""),
+            highlight=False)
     verdict = "[green]all good[/]" if r["ok"] else "[bold red]problems found[/]"
     console.print(f"hw-check: {verdict}")

@@ -71,9 +71,18 @@ class HwCheckSettings:
     #: Read+write cycles timed by default, paced at loop.rate_hz (100 000: 100 s at
     #: 1 kHz, enough samples for a p99.9 that is not simply the maximum).
     cycles: int = spec(default=100_000, ge=10, le=10_000_000)
-    #: A rate is recommended only if the p99.9 round trip is at most this fraction of
-    #: its period (the rest is left for the controller, calibration and jitter).
+    #: A rate is accepted only if the p99 tick (the read+write round trip + ``compute_us``)
+    #: is at most this fraction of its period (the rest is left for the wake-up and the
+    #: tail), and its rare stalls stay within what the loop tolerates (loop.overrun_budget,
+    #: loop.max_gap_s, ``max_overrun_rate_hz``): pam_rt.commands._rate_rule.
     margin_frac: float = spec(default=0.5, gt=0.0, le=1.0)
+    #: The tick's work beyond its I/O (calibration, supervisor, cascade, telemetry), added
+    #: to each timed round trip, us: `pam-rt bench loop` measures the execution time p99
+    #: of the full tick at 60-100 us beside its I/O on a 2-vCPU VM; rounded up.
+    compute_us: float = spec(default=150.0, ge=0.0, le=100000.0)
+    #: Overruns per second the rate's stalls may cost at most, 1/s (one tick in 1000 at
+    #: 1 kHz, one in 250 at 250 Hz: each is a tick the laws bridge by the measured dt).
+    max_overrun_rate_hz: float = spec(default=1.0, ge=0.0, le=1000.0)
     #: Loop rates to choose from, Hz (the highest that fits is recommended).
     candidate_rates_hz: tuple[float, ...] = spec(
         default=(1000.0, 500.0, 400.0, 250.0, 200.0, 100.0, 50.0), min_len=1, gt=0.0, le=10000.0

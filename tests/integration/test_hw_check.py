@@ -84,9 +84,17 @@ def test_full_check_over_the_autospecd_api(capsys):
     rt = report["round_trip"]
     assert rt["cycles"] == 50
     assert 0 < rt["p50_us"] <= rt["p99_us"] <= rt["p99_9_us"] <= rt["max_us"]
-    # The recommendation is the highest rate whose period keeps p99.9 within the margin.
+    # The recommendation is the highest candidate rate the rate rule accepts, and the
+    # configured rate's verdict is the rule's at loop.rate_hz (250 Hz here).
     rec = report["recommended_rate_hz"]
-    assert rec == recommend_rate(rt["p99_9_us"] * 1e-6, CANDIDATES, 0.5)
+    ok = {float(r): v for r, v in report["candidate_rates_ok"].items()}
+    assert set(ok) == set(CANDIDATES)
+    assert rec == recommend_rate({r: {"ok": v} for r, v in ok.items()})
+    rule = report["rate_rule"]
+    assert rule["rate_hz"] == report["configured_rate_hz"]
+    assert report["configured_rate_ok"] == rule["ok"] == all(
+        c["ok"] for c in rule["checks"].values())
+    assert rule["replay"]["overruns"] >= 0 and report["compute_us"] == 150.0
     # Readings are plausible: the verdict hangs on the measured round trip only (a mock
     # call is fast, but this machine is shared).
     assert report["ok"] == report["configured_rate_ok"] and rc == (0 if report["ok"] else 1)
@@ -120,12 +128,11 @@ def test_missing_module_and_wrong_type_are_named(capsys):
     assert "valve output module cDAQ1Mod1" in out and "not found" in out
 
 
-def test_rate_recommendation_leaves_the_margin():
-    rates = (1000.0, 500.0, 250.0, 100.0)
-    assert recommend_rate(0.9e-3, rates, 0.5) == 500.0  # 0.9 ms <= 50 % of 2 ms
-    assert recommend_rate(1.1e-3, rates, 0.5) == 250.0
-    assert recommend_rate(2.0e-3, rates, 0.5) == 250.0  # exactly 50 % of 4 ms
-    assert recommend_rate(6.0e-3, rates, 0.5) is None
+def test_rate_recommendation_is_the_highest_rate_the_rule_accepts():
+    # (the rule itself on synthetic distributions: tests/unit/test_rate_rule.py)
+    ok = {1000.0: False, 500.0: True, 250.0: True, 100.0: True}
+    assert recommend_rate({r: {"ok": v} for r, v in ok.items()}) == 500.0
+    assert recommend_rate({r: {"ok": False} for r in ok}) is None
     import numpy as np
 
     st = round_trip_stats(np.array([1e-3] * 999 + [5e-3]))
@@ -151,7 +158,7 @@ def _fixed_round_trips(monkeypatch, round_trip_s: float) -> None:
 
 def test_human_report_shows_tables_and_the_recommendation(capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "160")
-    _fixed_round_trips(monkeypatch, 0.4e-3)  # a machine this shared times no steady value
+    _fixed_round_trips(monkeypatch, 0.3e-3)  # a machine this shared times no steady value
     ai = FakeAi((1.8, 2.84))
     with daqmx_interpreter(ai) as interp:
         fake_devices(interp, RIG_DEVICES)
@@ -161,12 +168,14 @@ def test_human_report_shows_tables_and_the_recommendation(capsys, monkeypatch):
                  "cycles paced at 250 Hz", "p99.9", "configured loop.rate_hz: 250 Hz", "bar",
                  "rad", "recommended loop rate: 1000 Hz"):
         assert text in out, text
-    assert rc == 0  # plausible readings, 0.4 ms round trips fit 250 Hz
+    assert rc == 0  # plausible readings, 0.3 ms round trips fit 250 Hz
 
 
 @pytest.mark.parametrize(
     ("round_trip_s", "recommended", "rc"),
-    [(0.4e-3, 1000.0, 0), (1.5e-3, 250.0, 0), (3.0e-3, 100.0, 1), (20e-3, None, 1)],
+    # each round trip + hw_check.compute_us (150 us) against half of each period
+    [(0.3e-3, 1000.0, 0), (0.4e-3, 500.0, 0), (1.5e-3, 250.0, 0), (3.0e-3, 100.0, 1),
+     (20e-3, None, 1)],
 )
 def test_verdict_follows_the_measured_round_trip(capsys, monkeypatch, round_trip_s, recommended,
                                                   rc):

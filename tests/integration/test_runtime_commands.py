@@ -114,6 +114,14 @@ def test_bench_loop_json(capsys, tmp_path, sim_config):
     assert t["overrun_rate_hz"]["met"] == (f["overrun_rate_hz"] <= e["overrun_rate_hz"] + 0.1)
     assert t["ring_overflows_and_lost_records"]["met"] is True
     assert d["io_model"] is False and d["io"]["model"] is False
+    # hw-check's rate rule on the loop's own counts (reported, not a target here)
+    rr = d["rate_rule"]
+    assert rr["rate_hz"] == 1000.0 and set(rr["checks"]) == {
+        "tick_p99_s", "max_consecutive_overruns", "largest_gap_s", "overrun_rate_hz"}
+    assert rr["checks"]["tick_p99_s"]["measured"] == pytest.approx(f["exec_us"]["p99"] * 1e-6)
+    assert 0 <= r["max_consecutive_overruns"] <= f["overruns"]
+    assert rr["checks"]["max_consecutive_overruns"]["measured"] == r["max_consecutive_overruns"]
+    assert rr["ok"] == all(c["ok"] for c in rr["checks"].values())
 
 
 @pytest.mark.slow
@@ -133,8 +141,9 @@ def test_bench_loop_on_the_simulated_usb_rig(capsys, tmp_path):
         assert d["io"][name]["fixed_us"] >= 245.0 and d["io"][name]["calls"] == 125
         assert d["io"][name]["model_stalls"] >= 0
     w = d["warm"]
-    # each burst cut at BURST_MAX_S (a lockstep tick pays its simulated round trips)
-    assert w["bursts"] == 5 and w["count"] == w["ticks"] - w["discarded"] > 5 * 20, w
+    # each burst cut at BURST_MAX_S (a lockstep tick pays its simulated round trips, and
+    # without RT each of its sleeps may wait behind the host's load for 10-30 ms)
+    assert w["bursts"] == 5 and w["count"] == w["ticks"] - w["discarded"] >= 5, w
     assert w["end_state"] == "HOLD", w
 
 
