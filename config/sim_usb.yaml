@@ -109,6 +109,8 @@ hal:
     frozen_twin_wait_s: 0.15      # realtime: a read finding the twin process frozen by the host
                                   # waits this long for its next sample, as the rig's hardware
                                   # read blocks (0 = never), s; below loop.max_gap_s
+    frozen_twin_after_s: 0.005    # realtime: ... once its sample is this old, s (a shorter
+                                  # hiccup only ages the sample); below safety.stale_input_s
     perturb:                      # deviations of the simulated rig from its calibration
       force_scale: 1.0            # x muscle force map
       friction_scale: 1.0         # x viscous and Coulomb friction

@@ -136,8 +136,9 @@ class RemoteSimHal(Hal):
     ``io``: ``hal.sim.io``; when enabled, every read and write blocks for a simulated USB
     round trip (:mod:`pam_rt.hal.sim_io`) and the data changes hands halfway through.
     ``frozen_wait_s`` (``hal.sim.frozen_twin_wait_s``; the control process's): a read that
-    finds the twin's heartbeat unchanged for :data:`FROZEN_AFTER_STEPS` of its steps (its
-    process frozen by the host) waits up to this long for the next sample, as a read of
+    finds the twin's heartbeat unchanged for ``frozen_after_s`` (``hal.sim.
+    frozen_twin_after_s``) and :data:`FROZEN_AFTER_STEPS` of its steps (its process
+    frozen by the host) waits up to ``frozen_wait_s`` for the next sample, as a read of
     the rig's hardware blocks rather than return an old sample; one that waited in vain
     does not wait again until the heartbeat moves (a stopped twin is caught as above).
     ``frozen_waits`` counts the waits, ``frozen_wait_max_s`` is the longest.
@@ -157,6 +158,7 @@ class RemoteSimHal(Hal):
         safe_on_open: bool = True,
         io: IoSettings | None = None,
         frozen_wait_s: float = 0.0,
+        frozen_after_s: float = 0.005,
     ):
         super().__init__()
         self.prefix = prefix
@@ -179,7 +181,8 @@ class RemoteSimHal(Hal):
         #: Simulated I/O time of the reads and writes (None: off).
         self.io = IoModel.from_settings(io)
         self.frozen_wait_s = float(frozen_wait_s)
-        self._frozen_after_s = 0.0  # FROZEN_AFTER_STEPS of the twin's steps, at open
+        self.frozen_after_s = float(frozen_after_s)
+        self._frozen_after_s = math.inf  # with the twin's step, at open
         self._gave_up = False
         self.frozen_waits = 0
         self.frozen_wait_max_s = 0.0
@@ -213,7 +216,8 @@ class RemoteSimHal(Hal):
         self._hb = int(i[L.HEARTBEAT])
         self._hb_t = time.monotonic()
         step_s = int(i[L.SUBSTEP_NS]) * 1e-9
-        self._frozen_after_s = FROZEN_AFTER_STEPS * step_s if step_s > 0 else math.inf
+        self._frozen_after_s = (max(FROZEN_AFTER_STEPS * step_s, self.frozen_after_s)
+                                if step_s > 0 else math.inf)
         self._open = True
         if self.safe_on_open:
             self.write(self.safe_voltage)

@@ -54,7 +54,8 @@ def build_hal(settings: Settings, plant: PlantParams, prefix: str | None = None)
 
             v = plant.valve
             return RemoteSimHal(prefix, v.safe_voltage_V, v.command.min_V, v.command.max_V,
-                                io=hs.sim.io, frozen_wait_s=hs.sim.frozen_twin_wait_s)
+                                io=hs.sim.io, frozen_wait_s=hs.sim.frozen_twin_wait_s,
+                                frozen_after_s=hs.sim.frozen_twin_after_s)
         from pam_rt.hal.sim import SimHal
 
         return SimHal(plant, hs.sim, settings.period_s)

@@ -65,6 +65,10 @@ class Settings:
             if sim.frozen_twin_wait_s >= self.loop.max_gap_s:
                 raise ValueError(f"hal.sim.frozen_twin_wait_s ({sim.frozen_twin_wait_s:g} s) "
                                  f"must be below loop.max_gap_s ({self.loop.max_gap_s:g} s)")
+            if sim.frozen_twin_after_s >= self.safety.stale_input_s:
+                raise ValueError(f"hal.sim.frozen_twin_after_s ({sim.frozen_twin_after_s:g} "
+                                 f"s) must be below safety.stale_input_s "
+                                 f"({self.safety.stale_input_s:g} s)")
 
     @property
     def period_s(self) -> float:

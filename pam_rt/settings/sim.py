@@ -73,3 +73,9 @@ class SimSettings:
     #: an old sample; the loop then sees a stalled tick, not frozen inputs. 0 = never
     #: wait. Below ``loop.max_gap_s`` (checked), s.
     frozen_twin_wait_s: float = spec(default=0.15, ge=0.0, le=10.0)
+    #: Realtime clock: the twin counts as frozen once its sample is this old (and at least
+    #: 3 of its steps), s. A shorter hiccup (a busy host delays the twin by 1-5 ms) only
+    #: makes the sample that much older, as a sensor's latency, and costs the loop
+    #: nothing; waiting for it would make every hiccup an overrun (measured: FAULT
+    #: OVERRUN in a loaded demo). Below ``safety.stale_input_s`` (checked).
+    frozen_twin_after_s: float = spec(default=0.005, gt=0.0, le=10.0)

@@ -97,6 +97,8 @@ def attach_remote(
         io=settings.hal.sim.io if io and settings.hal.sim is not None else None,
         frozen_wait_s=(settings.hal.sim.frozen_twin_wait_s
                        if frozen_wait and settings.hal.sim is not None else 0.0),
+        frozen_after_s=(settings.hal.sim.frozen_twin_after_s
+                        if settings.hal.sim is not None else 0.005),
     )
     hal.open()
     return hal

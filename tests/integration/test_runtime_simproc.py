@@ -183,17 +183,18 @@ def test_a_read_waits_for_a_twin_the_host_froze_and_returns_its_fresh_sample(
         cont = threading.Timer(freeze_s, p.send_signal, (signal.SIGCONT,))
         cont.start()
         wait_until(lambda: _stopped(p.pid), "the twin to stop", poll_s=0.001)
-        # a tick's reads, 2 ms (>= FROZEN_AFTER_STEPS twin steps) apart: the first may
-        # still find the sample the twin published last before it froze (fresh), then one
-        # blocks until the twin steps again
+        # reads further apart than hal.sim.frozen_twin_after_s: the first may still find
+        # the sample the twin published last before it froze (fresh), then one blocks
+        # until the twin steps again
+        apart = sim_settings.hal.sim.frozen_twin_after_s + 0.002
         for _ in range(2):
-            time.sleep(0.002)
+            time.sleep(apart)
             hal.read(out)
         waited = time.monotonic() - t0
         cont.join()
         assert freeze_s * 0.9 <= waited < sim_settings.hal.sim.frozen_twin_wait_s
         assert _heartbeat(observer) > hb and hal.frozen_waits >= 1
-        assert hal.frozen_wait_max_s >= freeze_s * 0.9
+        assert hal.frozen_wait_max_s > 0.01
     finally:
         hal.close()
 
@@ -207,14 +208,42 @@ def test_a_read_waits_once_for_a_stopped_twin_then_no_more(twin, sim_settings):
         p.send_signal(signal.SIGSTOP)
         wait_until(lambda: _stopped(p.pid), "the twin to stop")
         t0 = time.monotonic()
+        apart = sim_settings.hal.sim.frozen_twin_after_s + 0.002
         for _ in range(2):  # (as above) one of them waits frozen_twin_wait_s, in vain
-            time.sleep(0.002)
+            time.sleep(apart)
             hal.read(out)
         assert time.monotonic() - t0 >= sim_settings.hal.sim.frozen_twin_wait_s
-        time.sleep(0.002)
+        time.sleep(apart)
         t0 = time.monotonic()
         hal.read(out)  # a twin that stays stopped costs no further waits
         assert time.monotonic() - t0 < 0.05 and hal.frozen_waits == 1
+    finally:
+        p.send_signal(signal.SIGCONT)
+        hal.close()
+
+
+def test_a_short_hiccup_of_the_twin_costs_the_read_no_wait(twin, sim_settings):
+    """A sample younger than hal.sim.frozen_twin_after_s is returned at once (a busy host
+    delays the twin by a few ms: only the sample's age grows, the loop does not overrun)."""
+    p, observer, prefix = twin
+    hal = _frozen_reader(prefix, sim_settings)
+    try:
+        out = np.zeros(2)
+        hal.read(out)
+        _twin_steps(observer)  # so that the next read sees the heartbeat move
+        p.send_signal(signal.SIGSTOP)
+        wait_until(lambda: _stopped(p.pid), "the twin to stop", poll_s=0.001)
+        slept = 0.0
+        hal.read(out)  # the frozen sample is new to this reader: its age counts from here
+        for _ in range(2):  # ticks 1.2 ms apart: more than 3 twin steps, 2.4 ms in all
+            t0 = time.monotonic()
+            time.sleep(0.0012)
+            slept += time.monotonic() - t0
+            hal.read(out)
+        if slept >= sim_settings.hal.sim.frozen_twin_after_s:
+            pytest.skip(f"this host stalled the test itself longer than the threshold "
+                        f"({slept * 1e3:.1f} ms)")
+        assert hal.frozen_waits == 0
     finally:
         p.send_signal(signal.SIGCONT)
         hal.close()

@@ -91,6 +91,8 @@ def test_trajectory_limits_must_lie_within_the_safety_limits(key, value):
                                                     "rt.priority (80)"),
     (lambda d: d["hal"]["sim"].update(frozen_twin_wait_s=0.25),
      "hal.sim.frozen_twin_wait_s (0.25 s) must be below loop.max_gap_s (0.25 s)"),
+    (lambda d: d["hal"]["sim"].update(frozen_twin_after_s=0.02),
+     "hal.sim.frozen_twin_after_s (0.02 s) must be below safety.stale_input_s (0.02 s)"),
 ])
 def test_the_twin_process_stays_below_the_loop(edit, message):
     """Its FIFO priority below the loop's; a read waiting for it shorter than a gap."""
@@ -100,4 +102,5 @@ def test_the_twin_process_stays_below_the_loop(edit, message):
         from_mapping(d, Settings, source="sim.yaml")
     d["rt"]["priority"] = 0  # no FIFO loop: the twin's priority alone is fine
     d["hal"]["sim"]["frozen_twin_wait_s"] = 0.1
+    d["hal"]["sim"]["frozen_twin_after_s"] = 0.005
     from_mapping(d, Settings, source="sim.yaml")
