@@ -29,8 +29,11 @@ whenever the command is out of the dead band: the inner loop's feedback keeps it
 while the valve answers.
 
 **Stale inputs** (:class:`StaleWatch`). Both raw channels repeating their previous
-value exactly, for longer than ``stale_input_s``: a frozen acquisition (a 16-bit ADC
-reading transducer noise of millivolts never repeats on both channels that long).
+value exactly, for longer than ``stale_input_s`` and over at least
+:data:`STALE_MIN_REPEATS` reads: a frozen acquisition (a 16-bit ADC reading transducer
+noise of millivolts never repeats on both channels that long). The reads count because
+loop time jumps over a stall: the tick after a long one runs at once, a few us after it
+in wall time but a stall later in loop time, and may read the same sample again.
 
 Pressures bar gauge, volts V, times s.
 """
@@ -131,10 +134,19 @@ class ActuationWatch:
         return CAUSE_NO_FILL
 
 
+#: Reads that must repeat the same sample, besides the time, before inputs are stale:
+#: the tick after a stall may read the sample of the stalled tick once more (measured: a
+#: realtime demo under two CPU hogs latched STALE_INPUT on one repeat across a 35 ms
+#: tick); at rest both channels repeat between two reads about once in 2000 reads, three
+#: times in a row practically never. A frozen acquisition repeats at every tick.
+STALE_MIN_REPEATS = 3
+
+
 class StaleWatch:
-    """Both raw input channels unchanged for longer than ``stale_s`` (see the module
-    docstring). After a True :meth:`update`: ``since`` when the repeat began, ``v_p``
-    and ``v_a`` the repeated volts."""
+    """Both raw input channels unchanged for longer than ``stale_s`` and over at least
+    :data:`STALE_MIN_REPEATS` repeated reads (see the module docstring). After a True
+    :meth:`update`: ``since`` when the repeat began, ``v_p`` and ``v_a`` the repeated
+    volts."""
 
     def __init__(self, stale_s: float):
         self.stale_s = float(stale_s)
@@ -144,11 +156,14 @@ class StaleWatch:
         self.v_p = _NAN
         self.v_a = _NAN
         self.since = _NAN
+        self.repeats = 0
 
     def update(self, t: float, v_p: float, v_a: float) -> bool:
         if v_p == self.v_p and v_a == self.v_a:
-            return t - self.since > self.stale_s
+            self.repeats += 1
+            return self.repeats >= STALE_MIN_REPEATS and t - self.since > self.stale_s
         self.v_p = v_p
         self.v_a = v_a
         self.since = t
+        self.repeats = 0
         return False

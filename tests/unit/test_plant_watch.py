@@ -79,6 +79,20 @@ def test_stale_watch_needs_both_channels_repeating_longer_than_the_window():
     assert not s.update(0.0, math.nan, math.nan) and not s.update(1.0, math.nan, math.nan)
 
 
+def test_stale_watch_forgives_a_sample_read_again_across_a_stall():
+    """The tick after a 35 ms tick runs at once (skip policy): 35 ms later in loop time, a
+    few us in wall time, it may read the same sample. A frozen one repeats every tick."""
+    from pam_rt.runtime.plant_watch import STALE_MIN_REPEATS
+
+    s = StaleWatch(0.02)
+    assert not s.update(6.074, 1.035, 2.167)
+    assert not s.update(6.109, 1.035, 2.167)  # one repeat across the stall
+    assert not s.update(6.110, 1.036, 2.167)  # and then the samples move on
+    s = StaleWatch(0.02)  # frozen across the same stall: caught at the third repeat
+    hits = [s.update(t, 1.0, 2.0) for t in (6.074, 6.109, 6.110, 6.111)]
+    assert hits == [False] + [k >= STALE_MIN_REPEATS for k in range(1, 4)]
+
+
 # ---------------------------------------------------------------- the supervisor's use
 from pam_rt.calibration import SensorCalibration  # noqa: E402
 from pam_rt.model.params import load_plant  # noqa: E402
