@@ -16,6 +16,7 @@ from pam_rt.runtime.shm import TELEMETRY_DTYPE, AckCode, Cmd, ShmSet
 from pam_rt.runtime.supervisor import Fault, State
 from pam_rt.twin import process as twin_process
 from tests.helpers import wait_until
+from tests.rt_helpers import fifo_allowed
 
 
 @pytest.fixture
@@ -128,18 +129,7 @@ def test_shutdown_command_and_virtual_clock_process(rig, tmp_path, sim_settings,
     assert "flat out" in st["rt_reasons"]
 
 
-def _fifo_allowed() -> bool:
-    """Whether this process may take SCHED_FIFO (root or RLIMIT_RTPRIO); left as it was."""
-    try:
-        old = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, old[0], old[1])
-        return True
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not allowed here")
+@pytest.mark.skipif(not fifo_allowed(), reason="SCHED_FIFO not allowed here")
 def test_a_paced_virtual_clock_loop_gets_its_rt_priority(rig, tmp_path, sim_settings):
     """Paced (loop.virtual_speed 1.0: the demo's default) the loop sleeps between ticks,
     so it takes rt.priority as on the rig: a CPU hog can no longer stretch its wall time."""

@@ -15,6 +15,7 @@ from pam_rt.hal.base import HalError, HalFault
 from pam_rt.hal.sim_remote import TWIN_STALE_S
 from pam_rt.twin import process as twin_process
 from tests.helpers import wait_until
+from tests.rt_helpers import fifo_allowed
 
 
 @pytest.fixture
@@ -129,18 +130,7 @@ def test_attach_without_a_twin_is_a_clear_error(sim_config, shm_prefix):
         twin_process.attach_remote(sim_config, shm_prefix, timeout_s=0.1)
 
 
-def _fifo_allowed() -> bool:
-    """Whether this process may take SCHED_FIFO (root or RLIMIT_RTPRIO); left as it was."""
-    try:
-        old = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, old[0], old[1])
-        return True
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not allowed here")
+@pytest.mark.skipif(not fifo_allowed(), reason="SCHED_FIFO not allowed here")
 def test_the_twin_process_runs_at_its_own_fifo_priority_and_says_so(twin, sim_settings):
     """It plays hardware no scheduler pauses: hal.sim.priority, published in the segment."""
     p, hal, _ = twin
