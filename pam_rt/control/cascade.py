@@ -110,8 +110,9 @@ class Cascade:
         )
         self.inner = PressureController(
             plant, s.pressure_gain_per_s, s.flux_floor_bar, s.pressure_integral_per_s,
-            self.period_s,
+            self.period_s, stall_guard_s=s.stall_guard_s,
         )
+        self.kv = float(s.damping_bar_s_per_rad)
         self.safe_voltage = plant.valve.safe_voltage_V
         self.p_demand = 0.0
         self.p_demand_dot = 0.0
@@ -183,7 +184,9 @@ class Cascade:
         """
         omega = self.velocity.step(theta, dt)
         ff = self.ff
-        u_ff = ff.eval(r, rd, rdd, dt)
+        # feedforward plus active damping: both enter the demand ahead of its clamp, so
+        # the outer loop's anti-windup sees them
+        u_ff = ff.eval(r, rd, rdd, dt) - self.kv * (omega - rd)
         outer = self.outer
         outer.lo = self.limits.lower(theta)
         p_d = outer.step(r, theta, u_ff, dt)

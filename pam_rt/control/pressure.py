@@ -91,7 +91,7 @@ class PressureController:
 
     def __init__(
         self, plant: PlantParams, kp_per_s: float, flux_floor_bar: float = FLUX_FLOOR_BAR,
-        ki_per_s: float = 0.0, integral_step_s: float = math.inf,
+        ki_per_s: float = 0.0, integral_step_s: float = math.inf, stall_guard_s: float = 0.0,
     ):
         if not kp_per_s > 0.0:
             raise ValueError(f"pressure loop gain must be > 0, got {kp_per_s}")
@@ -109,6 +109,16 @@ class PressureController:
         # stall the valve was held, and the pressure error then is the stall's doing,
         # not a flow the model misses: integrating all of it winds the integral up.
         self.T_max = float(integral_step_s)
+        # After a host stall the next command may be held through another one (stalls
+        # come in clusters): for stall_guard_s after a gap the proportional gain is at
+        # most 1/gap, so that a correction held as long as the last gap does not
+        # overshoot. A gap is an interval beyond 1.5 periods (needs the period).
+        if not stall_guard_s >= 0.0:
+            raise ValueError(f"stall guard must be >= 0 s, got {stall_guard_s}")
+        self.stall_guard_s = float(stall_guard_s)
+        self._gap_dt = 1.5 * self.T_max
+        self._guard_left_s = 0.0
+        self._kp_guard = self.kp
         v = plant.valve
         g = v.gas
         self._gas = g
@@ -266,7 +276,18 @@ class PressureController:
         ``dt`` [s] is the interval since the previous step.
         """
         e = p_d - p_bar
-        r = p_d_dot + self.kp * e + self._kpki * self.z_bar_s
+        kp = self.kp
+        kpki = self._kpki
+        if self.stall_guard_s > 0.0:
+            if dt > self._gap_dt:
+                self._guard_left_s = self.stall_guard_s
+                self._kp_guard = kp if kp * dt < 1.0 else 1.0 / dt
+            elif self._guard_left_s > 0.0:
+                self._guard_left_s -= dt
+            if self._guard_left_s > 0.0:
+                kp = self._kp_guard
+                kpki = kp * self.ki
+        r = p_d_dot + kp * e + kpki * self.z_bar_s
         mdot = self.required_mass_flow(r, p_bar, theta, omega)
         if mdot != mdot:  # a NaN input (the supervisor faults on it): the safe voltage,
             # said explicitly (the bisection would turn NaN into an end position)
@@ -287,8 +308,9 @@ class PressureController:
         return u
 
     def reset(self) -> None:
-        """Forget the integral (bumpless start, after a fault)."""
+        """Forget the integral and any stall guard (bumpless start, after a fault)."""
         self.z_bar_s = 0.0
+        self._guard_left_s = 0.0
 
     def hold_volts(self, p_bar: float, theta: float) -> float:
         """Voltage that holds pressure p at rest (leakage balanced): for tests and start-up."""

@@ -94,6 +94,15 @@ class ControlSettings:
     #: The inner loop's flow inversion uses at least the orifice flux at this pressure
     #: difference (near atmosphere the vent flux vanishes), bar.
     flux_floor_bar: float = spec(default=0.02, ge=0.0, le=1.0)
+    #: Active damping of the arm: the pressure demand falls by this much per rad/s of
+    #: velocity error (omega_est - r'), bar s/rad (0: off). The muscle's friction slides
+    #: at large motions, and the arm's mode (about 4 Hz) then has little damping of its
+    #: own, above what the outer loop's bandwidth can reach.
+    damping_bar_s_per_rad: float = spec(default=0.0, ge=0.0, le=1.0)
+    #: After a host stall (a tick interval beyond 1.5 periods), for this long the inner
+    #: loop's proportional gain is at most 1/stall: the next command may be held
+    #: through another stall, and a correction then does not overshoot, s (0: off).
+    stall_guard_s: float = spec(default=0.0, ge=0.0, le=1.0)
     #: Cut-off of the angle-velocity estimator (2nd-order state-variable filter), Hz.
     velocity_cutoff_hz: float = spec(default=20.0, gt=0.0, le=500.0)
     #: Damping ratio of the velocity estimator.

@@ -233,3 +233,27 @@ def test_integral_action_takes_out_a_valve_null_offset_and_leakage(plant, rate_h
 
     assert steady_rms(ControlSettings().pressure_integral_per_s) < 0.01
     assert steady_rms(0.0) > 0.02
+
+
+def test_after_a_stall_the_gain_is_at_most_one_over_the_gap_for_the_guard_time(plant):
+    """A correction the next stall may hold must not overshoot if held as long as the
+    last gap: for stall_guard_s after a gap, r = p_d' + min(Kp, 1/gap) e; then Kp."""
+    T = 1e-3
+    pc = PressureController(plant, kp_per_s=40.0, integral_step_s=T, stall_guard_s=0.002)
+    off = PressureController(plant, kp_per_s=40.0, integral_step_s=T)
+    e = 0.05  # bar
+    for c in (pc, off):
+        c.step(1.0, 0.0, 1.0, 0.6, 0.0, T)
+    pc.step(1.0 + e, 0.0, 1.0, 0.6, 0.0, 0.1)  # the tick after a 100 ms gap
+    off.step(1.0 + e, 0.0, 1.0, 0.6, 0.0, 0.1)
+    assert pc.r_bar_s == pytest.approx(e / 0.1)
+    assert off.r_bar_s == pytest.approx(40.0 * e)
+    pc.step(1.0 + e, 0.0, 1.0, 0.6, 0.0, T)  # still inside the 2 ms guard
+    assert pc.r_bar_s == pytest.approx(e / 0.1)
+    pc.step(1.0 + e, 0.0, 1.0, 0.6, 0.0, T)  # guard over
+    assert pc.r_bar_s == pytest.approx(40.0 * e)
+    # a gap short enough that Kp already is below 1/gap changes nothing
+    pc.step(1.0 + e, 0.0, 1.0, 0.6, 0.0, 0.02)
+    assert pc.r_bar_s == pytest.approx(40.0 * e)
+    with pytest.raises(ValueError, match="stall guard"):
+        PressureController(plant, 40.0, integral_step_s=T, stall_guard_s=-1.0)
