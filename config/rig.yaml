@@ -70,6 +70,7 @@ control:
   slack_margin_bar: 0.05          # how far below the slack pressure the demand may go, bar
   ks_conditioning: 0.7            # Ks anti-windup: fraction of Hanus back-calculation, 0..1
   pressure_integral_per_s: 80.0   # inner loop integral action 1/Ti (valve offset, leakage), 1/s
+  stall_guard_s: 0.004            # after a host stall, one tick with the inner gain <= 1/stall, s
 
 hal:
   backend: daqmx                  # sim | daqmx

@@ -67,6 +67,7 @@ control:
   outer: hinf                     # hinf | pid
   feedforward: scheduled          # none | nominal | scheduled
   feedforward_hysteresis: false   # scheduled only: also cancel the muscle's hysteresis force
+                                  # (off: better p95, but worse worst cases and stalls; README)
   pressure_min_bar: 0.0           # outer bounds of the pressure demand (anti-windup), bar gauge
   pressure_max_bar: 4.0
   slack_limit: true               # demand >= the muscle's slack pressure at the angle - margin
@@ -76,7 +77,13 @@ control:
   pressure_gain_per_s: 40.0       # inner FL loop gain Kp (eq. 12), 1/s
   pressure_integral_per_s: 80.0   # its integral action 1/Ti (valve offset, leakage), 1/s
   flux_floor_bar: 0.02            # flow inversion floor near atmosphere, bar
-  velocity_cutoff_hz: 20.0        # angle-velocity estimator cut-off, Hz
+  damping_bar_s_per_rad: 0.03     # active damping: demand -= this x (omega_est - r'), bar s/rad
+                                  # (the arm's ~4 Hz mode once the muscle's friction slides;
+                                  # 0.04 limit-cycles near atmosphere with a strong muscle)
+  stall_guard_s: 0.002            # after a host stall, this long the inner loop's gain is
+                                  # <= 1/stall (a held correction does not overshoot), s
+  velocity_cutoff_hz: 35.0        # angle-velocity estimator cut-off, Hz (the damping needs
+                                  # little lag at the arm's mode)
   velocity_damping: 0.8           # its damping ratio
   pid:                            # outer PID baseline (outer: pid)
     kp_bar_per_rad: 2.0

@@ -102,3 +102,32 @@ def test_cli_stalls_json(capsys):
     assert d["missed_slots"] == 30
     rc = main(["sim-run", "--trajectory", SHORT, "--stalls", "1000:100", "--json"])
     assert rc == 1 and "do not fit" in json.loads(capsys.readouterr().out)["error"]
+
+
+@pytest.mark.slow  # three 60 s runs in lockstep: about 6 s of CPU
+def test_paper_trajectory_under_30_stalls_of_100_ms_tracks_within_1p3x(
+        plant, sim_settings, trajectories_dir):
+    """The shipped configuration on the paper trajectory with 30 host stalls of 100 ms
+    (seed 0: two of them back to back in the dwell at 0.95 rad) tracks within 1.3x of its
+    stall-free run; without the stall guard the correction after the first stall is held
+    through the second and overshoots (1.6x)."""
+    import dataclasses
+
+    from pam_rt.analysis.runconfig import control_for_rate
+
+    ctl = control_for_rate(sim_settings.control, 1000.0)
+    assert ctl.stall_guard_s > 0.0  # the shipped configuration guards
+    spec = load_trajectory(trajectories_dir / "paper.yaml", ctl.trajectory)
+    start = sim_settings.hal.sim.initial_angle_rad
+    stalls = StallSpec(30, 100.0, 0)
+
+    def err(c, st):
+        return run_sim(spec, plant, c, 1000.0, seed=0, initial_angle_rad=start,
+                       stalls=st).metrics()["max_abs_error"]
+
+    e0 = err(ctl, None)
+    e1 = err(ctl, stalls)
+    e_off = err(dataclasses.replace(ctl, stall_guard_s=0.0), stalls)
+    print(f"no stalls {e0:.4f} rad; stalls {e1:.4f} ({e1 / e0:.2f}x); guard off {e_off:.4f}")
+    assert e1 < 1.3 * e0
+    assert e_off > 1.3 * e0
