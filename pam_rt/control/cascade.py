@@ -112,7 +112,10 @@ class Cascade:
             plant, s.pressure_gain_per_s, s.flux_floor_bar, s.pressure_integral_per_s,
             self.period_s, stall_guard_s=s.stall_guard_s,
         )
-        self.kv = float(s.damping_bar_s_per_rad)
+        # active damping: H-infinity only (the PID's derivative gain is its own velocity
+        # term); faded out towards atmosphere, where the vent cannot follow it
+        self.kv = float(s.damping_bar_s_per_rad) if s.outer == "hinf" else 0.0
+        self._kv_fade = float(s.damping_fade_bar)
         self.safe_voltage = plant.valve.safe_voltage_V
         self.p_demand = 0.0
         self.p_demand_dot = 0.0
@@ -186,7 +189,10 @@ class Cascade:
         ff = self.ff
         # feedforward plus active damping: both enter the demand ahead of its clamp, so
         # the outer loop's anti-windup sees them
-        u_ff = ff.eval(r, rd, rdd, dt) - self.kv * (omega - rd)
+        kv = self.kv
+        if p_bar < self._kv_fade:
+            kv *= (p_bar if p_bar > 0.0 else 0.0) / self._kv_fade
+        u_ff = ff.eval(r, rd, rdd, dt) - kv * (omega - rd)
         outer = self.outer
         outer.lo = self.limits.lower(theta)
         p_d = outer.step(r, theta, u_ff, dt)

@@ -99,6 +99,11 @@ class ControlSettings:
     #: at large motions, and the arm's mode (about 4 Hz) then has little damping of its
     #: own, above what the outer loop's bandwidth can reach.
     damping_bar_s_per_rad: float = spec(default=0.0, ge=0.0, le=1.0)
+    #: Below this measured pressure the active damping fades linearly to 0 at atmosphere,
+    #: bar: there the vent's flow vanishes, the pressure cannot follow the damping term,
+    #: and it only adds lag (a limit cycle at 0.1 rad with a strong muscle). H-infinity
+    #: outer loop only: the PID's derivative gain is its own velocity term.
+    damping_fade_bar: float = spec(default=0.2, gt=0.0, le=5.0)
     #: After a host stall (a tick interval beyond 1.5 periods), for this long the inner
     #: loop's proportional gain is at most 1/stall: the next command may be held
     #: through another stall, and a correction then does not overshoot, s (0: off).

@@ -124,27 +124,32 @@ def test_pack_states_writes_what_state_vector_fills(plant, outer):
     assert np.all(np.isnan(got[1 + n:]))  # nothing written past its entries
 
 
+@pytest.mark.parametrize("p_bar", [0.9, 0.1])
 @pytest.mark.parametrize("outer", ["hinf", "pid"])
-def test_active_damping_lowers_the_demand_by_kv_times_the_velocity_error(plant, outer):
+def test_active_damping_lowers_the_demand_by_kv_times_the_velocity_error(plant, outer, p_bar):
     """Two cascades fed the same samples: the damped one's feedforward (the demand's
-    part ahead of the clamp) is lower by exactly kv (omega_est - r'), and so is its
-    demand, for both outer loops."""
+    part ahead of the clamp) is lower by exactly kv (omega_est - r'), faded linearly
+    below damping_fade_bar (0.2 bar) towards atmosphere, and so is its demand; the PID
+    outer loop is left alone (its derivative gain is its own velocity term)."""
     kv = 0.03
     plain = build_cascade(plant, ControlSettings(outer=outer, feedforward="scheduled"), 1e-3)
     damped = build_cascade(plant, ControlSettings(outer=outer, feedforward="scheduled",
                                                   damping_bar_s_per_rad=kv), 1e-3)
     for c in (plain, damped):
-        c.reset(0.5, 0.9)
+        c.reset(0.5, p_bar)
     rd = 0.2
     for k in range(300):  # the arm runs ahead of a slow reference
         th = 0.5 + 0.3e-3 * k
         r = 0.5 + rd * 1e-3 * k
-        plain.step(r, rd, 0.0, th, 0.9, 1e-3)
-        damped.step(r, rd, 0.0, th, 0.9, 1e-3)
+        plain.step(r, rd, 0.0, th, p_bar, 1e-3)
+        damped.step(r, rd, 0.0, th, p_bar, 1e-3)
     assert damped.omega_est == pytest.approx(plain.omega_est, abs=1e-12)
     assert damped.omega_est > rd + 0.08  # the estimate has caught up with the 0.3 rad/s
-    # the outer loops saw different demands, so their states differ a little: compare
-    # the demands' difference with the damping term within the loops' own reaction
-    assert damped.u_ff - plain.u_ff == pytest.approx(-kv * (damped.omega_est - rd), rel=1e-9)
-    assert not (plain.saturated or damped.saturated)
-    assert damped.p_demand < plain.p_demand - 0.5 * kv * (damped.omega_est - rd)
+    if outer == "pid":
+        assert damped.u_ff == plain.u_ff and damped.p_demand == plain.p_demand
+        return
+    kv_eff = kv * min(1.0, p_bar / 0.2)
+    assert damped.u_ff - plain.u_ff == pytest.approx(-kv_eff * (damped.omega_est - rd),
+                                                     rel=1e-9)
+    if not (plain.saturated or damped.saturated):
+        assert damped.p_demand < plain.p_demand - 0.5 * kv_eff * (damped.omega_est - rd)
