@@ -133,7 +133,7 @@ def test_bench_loop_on_the_simulated_usb_rig(capsys, tmp_path):
                               "--config", cfg, "--no-rt", "--json"])
     assert rc == 0 and d["rate_hz"] == 250.0 and d["io_model"] is True
     f = d["full"]
-    assert f["ticks"] == 125 and f["final_state"] == "IDLE" and f["fault_reason"] == ""
+    assert f["ticks"] == 125 and (f["final_state"], f["fault_reason"]) == ("IDLE", ""), f
     # the fixed part of each call (250 us) is spent where the driver spends it
     assert f["io_read_us"]["p50"] >= 250.0 and f["io_write_us"]["p50"] >= 250.0
     assert f["exec_us"]["p50"] >= 500.0
