@@ -74,7 +74,7 @@ control:
   damping_bar_s_per_rad: 0.03     # active damping: demand -= this x (omega_est - r'), bar s/rad
                                   # (the arm's ~4 Hz mode once the muscle's friction slides;
                                   # 0.04 limit-cycles near atmosphere with a strong muscle)
-  damping_fade_bar: 0.2           # below this pressure the damping fades to 0 at atmosphere, bar
+  damping_fade_bar: 0.4           # below this pressure the damping fades to 0 at atmosphere, bar
   stall_guard_s: 0.002            # after a host stall, this long the inner loop's gain is
                                   # <= 1/stall (a held correction does not overshoot), s
   velocity_cutoff_hz: 35.0        # angle-velocity estimator cut-off, Hz (the damping needs
