@@ -55,7 +55,7 @@ safety:
   actuation_deflection_V: 0.3     # V
   actuation_response_bar: 0.1     # bar
   actuation_time_s: 0.2           # s, counted from when the command left the dead band
-  actuation_error_bar: 0.15       # bar
+  actuation_error_bar: 0.1        # bar (healthy runs stay below 0.04)
   stale_input_s: 0.02             # both raw inputs repeating exactly this long -> FAULT STALE_INPUT
   recovery_timeout_s: 20.0        # RESET above angle_max_rad: vent back inside within this, s
 

@@ -55,7 +55,7 @@ class SafetySettings:
     actuation_time_s: float = spec(default=0.2, gt=0.0, le=5.0)
     #: ... else, once the pressure error on that side (p_d - p filling, p - p_d venting)
     #: exceeds this, FAULT ACTUATION, bar. The twin's healthy runs stay under a third.
-    actuation_error_bar: float = spec(default=0.15, gt=0.0, le=8.0)
+    actuation_error_bar: float = spec(default=0.1, gt=0.0, le=8.0)
     #: Both raw input channels repeating their value exactly for longer than this is a
     #: FAULT STALE_INPUT (a frozen acquisition), s. A real 16-bit ADC reading the
     #: transducers' noise never repeats that long; raise it for a quiet, coarse ADC.
