@@ -29,6 +29,9 @@ from pam_rt.settings import load_settings
 from tests.helpers import DEADLINE_S, wait_until
 from tests.paths import REPO_ROOT, with_checkout_paths
 
+#: ``--cost=N`` (tests/cost.py): the tests that cost the most CPU.
+pytest_plugins = ["tests.cost"]
+
 #: How long a daemon may take to send READY=1, s.
 READY_TIMEOUT_S = 60.0
 #: A process asked to exit (SIGTERM) must have exited within this long, s.
