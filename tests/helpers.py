@@ -88,3 +88,33 @@ def daemon_serving(sock) -> bool:
             return not c.request("status").get("starting", False)
     except DaemonError:
         return False
+
+
+#: Daemon overrides for tests that need no wall time: the twin inside the control process
+#: on the loop's clock (a host stall pauses plant and loop together), paced at
+#: ``VIRTUAL_SPEED`` x real time (``loop.virtual_speed``).
+VIRTUAL_SPEED = 4.0
+VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": VIRTUAL_SPEED}
+
+
+def steps_yaml(name: str, start: float, angles: list[float], dwell_s: float,
+               transition_s: float) -> str:
+    """A ``kind: steps`` trajectory file's text: from ``start`` (rad) through ``angles``
+    (rad), each transition ``transition_s`` long and each dwell ``dwell_s`` long (s)."""
+    steps = "".join(f"  - angle: {a}\n" for a in angles)
+    return (f"name: {name}\nkind: steps\nstart: {start}\ndwell_s: {dwell_s}\n"
+            f"transition_s: {transition_s}\nsteps:\n{steps}")
+
+
+def write_runs(state_dir: Path, run_ids: list[str]) -> Path:
+    """Record a tiny complete run (4 ticks) under each id in ``state_dir``; the dir."""
+    import numpy as np
+
+    from pam_rt.runtime import recorder as rec
+
+    dt = np.dtype([("tick", "<u8"), ("t", "<f8")])
+    for rid in run_ids:
+        r = rec.RunRecorder(state_dir, rid, dt, {"rate_hz": 1000.0})
+        r.append(np.zeros(4, dt))
+        r.close()
+    return state_dir

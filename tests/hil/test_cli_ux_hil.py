@@ -16,19 +16,10 @@ import time
 
 import pytest
 
-from tests.helpers import wait_until
+from tests.helpers import VIRTUAL, steps_yaml, wait_until
 
-VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": 4.0}
 #: Minutes long: always interrupted.
-ENDLESS = """\
-name: uxendless
-kind: steps
-start: 0.3
-dwell_s: 100.0
-transition_s: 1.5
-steps:
-  - angle: 0.6
-"""
+ENDLESS = steps_yaml("uxendless", start=0.3, angles=[0.6], dwell_s=100.0, transition_s=1.5)
 
 
 def _client(d, *args: str) -> subprocess.Popen:

@@ -22,13 +22,10 @@ import pytest
 
 from pam_rt.ipc import DaemonError
 from pam_rt.runtime import recorder as rec
-from tests.helpers import wait_until
+from tests.helpers import VIRTUAL, wait_until
 
 SAFE_V = 4.7  # calibration/valve.yaml safe_voltage_V
 TRACKING, HOLD, IDLE = 2, 1, 0
-#: Virtual-clock daemons run this many times faster than real time.
-VIRTUAL_SPEED = 4.0
-VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": VIRTUAL_SPEED}
 #: The twin in its own process in real time (config/sim.yaml), at a coarser inner step
 #: so that it keeps time on a loaded 2-core machine. These tests are about faults,
 #: signals and the safe output, not the overrun budget (tests of the control loop check

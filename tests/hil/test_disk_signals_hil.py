@@ -22,7 +22,8 @@ import pytest
 from pam_rt.config import dump, load_raw
 from pam_rt.runtime import recorder as rec
 from tests.conftest import Daemon
-from tests.hil.test_daemon_hil import LONG, SAFE_V, VIRTUAL
+from tests.helpers import VIRTUAL
+from tests.hil.test_daemon_hil import LONG, SAFE_V
 from tests.paths import SIM_CONFIG
 
 #: ~16 s of loop time (8 s of wall time at 2x): long enough to fill the disk, see the

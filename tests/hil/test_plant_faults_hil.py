@@ -16,23 +16,15 @@ import pytest
 
 from pam_rt.ipc import DaemonError
 from pam_rt.runtime import recorder as rec
+from tests.helpers import VIRTUAL, steps_yaml
 
 SAFE_V = 4.7  # calibration/valve.yaml safe_voltage_V
 LIMIT = 1.45 + 0.1  # safety.angle_max_rad + angle_margin_rad (config/sim.yaml)
-#: The twin in the control process, on the loop's clock at 4x real time (the waits are for
-#: conditions in loop time). safety.stale_input_s stays at its default: the freeze case
-#: is about it.
-VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": 4.0}
+# The twin in the control process, on the loop's clock at 4x real time (VIRTUAL: the waits
+# are for conditions in loop time). safety.stale_input_s stays at its default: the freeze
+# case is about it.
 #: Long enough to be interrupted: lead-in to 0.6 rad, then a dwell there.
-HOLD06 = """\
-name: hilhold
-kind: steps
-start: 0.6
-dwell_s: 30.0
-transition_s: 1.0
-steps:
-  - angle: 0.6
-"""
+HOLD06 = steps_yaml("hilhold", start=0.6, angles=[0.6], dwell_s=30.0, transition_s=1.0)
 
 #: Attempts per case: a fault other than the one under test (STALE_INPUT, HAL) is a
 #: glitch, not the fault tested (a real-time twin stalls on a loaded machine; the one on the
@@ -89,6 +81,22 @@ def start_hold_run(d, path):
     return started["run_id"]
 
 
+def until_no_glitch(d, case):
+    """Run ``case()`` until the twin does not glitch, at most TWIN_ATTEMPTS times: it
+    returns False after a glitch (a fault other than the one under test; reset, retried),
+    True when it has checked its fault. Then clear -> reset -> hold must bring the joint
+    back to 0.6 rad without passing 0.7 rad (a glitch there retries the case too)."""
+    for _attempt in range(TWIN_ATTEMPTS):
+        if not case():
+            continue
+        peak = reset_and_hold(d)
+        if peak is None:
+            continue
+        assert peak < 0.7
+        return
+    pytest.fail(f"the twin glitched on every attempt:\n{d.log()}")
+
+
 def fault_in_run(d, rid):
     """(t of the injection bound, t of the first FAULT tick, last u) from the run file."""
     wait(d, lambda s: (s["last_run"] or {}).get("id") == rid, what="run end")
@@ -107,10 +115,11 @@ def test_fault_latches_in_time_safe_and_recovers(make_daemon, traj, fault, args,
                                                  within_s):
     d = make_daemon(VIRTUAL)
     path = traj(HOLD06)
-    for _attempt in range(TWIN_ATTEMPTS):
+
+    def case() -> bool:
         rid = start_hold_run(d, path)
         if rid is None:
-            continue
+            return False
         t_before = d.request("status")["t_s"]
         d.cli("sim-fault", fault, *args)
         t_after = d.request("status")["t_s"]
@@ -119,7 +128,7 @@ def test_fault_latches_in_time_safe_and_recovers(make_daemon, traj, fault, args,
         if st["fault"] != code and st["fault"] in ("HAL", "STALE_INPUT"):
             d.cli("sim-fault", "clear")
             d.cli("reset")
-            continue  # a twin glitch first
+            return False  # a twin glitch first
         assert st["state"] == "FAULT" and st["fault"] == code, st
         assert reason in st["fault_reason"], st
         # injected between t_before and t_after (loop time): latched within the bound
@@ -130,25 +139,23 @@ def test_fault_latches_in_time_safe_and_recovers(make_daemon, traj, fault, args,
             assert st["twin"]["in_process"], st["twin"]
             assert abs(st["twin"]["u_applied_V"] - SAFE_V) < 1e-9
         assert np.nanmax(data["theta"]) < LIMIT
-        peak = reset_and_hold(d)
-        if peak is None:
-            continue
-        assert peak < 0.7
-        return
-    pytest.fail(f"the twin glitched on every attempt:\n{d.log()}")
+        return True
+
+    until_no_glitch(d, case)
 
 
 def test_stuck_valve_latches_when_the_hold_moves(make_daemon):
     d = make_daemon(VIRTUAL)
-    for _attempt in range(TWIN_ATTEMPTS):
+
+    def case() -> bool:
         if d.cli("hold", "0.6", check=False)[0] != 0:
             d.cli("reset")
-            continue
+            return False
         st = wait(d, lambda s: s["state"] == "FAULT"
                   or abs((s["theta_meas_rad"] or 0) - 0.6) < 0.03)
         if st["state"] == "FAULT":
             d.cli("reset")
-            continue
+            return False
         # on the socket, one right after the other: the loop runs 4x real time, and the
         # hold at 0.6 may find the stuck valve by itself within a CLI process's start-up
         d.request("sim-fault", name="valve_stuck", params={})
@@ -158,12 +165,9 @@ def test_stuck_valve_latches_when_the_hold_moves(make_daemon):
         if st["fault"] in ("HAL", "STALE_INPUT"):
             d.cli("sim-fault", "clear")
             d.cli("reset")
-            continue
+            return False
         assert st["fault"] == "ACTUATION" and "stuck valve" in st["fault_reason"], st
         assert st["theta_meas_rad"] < LIMIT
-        peak = reset_and_hold(d)
-        if peak is None:
-            continue
-        assert peak < 0.7
-        return
-    pytest.fail(f"the twin glitched on every attempt:\n{d.log()}")
+        return True
+
+    until_no_glitch(d, case)

@@ -6,11 +6,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from pam_rt import cli
 from pam_rt.runtime import recorder as rec
+from tests.helpers import write_runs
 from tests.paths import REPO_ROOT
 
 SIM = str(REPO_ROOT / "config" / "sim.yaml")
@@ -78,11 +78,7 @@ def test_daemon_state_dir_that_is_a_file(capsys, files):
 
 @pytest.fixture
 def corrupt_run(tmp_path):
-    dt = np.dtype([("tick", "<u8"), ("t", "<f8")])
-    for rid in ("a-good", "b-bad"):
-        r = rec.RunRecorder(tmp_path, rid, dt, {"rate_hz": 1000.0})
-        r.append(np.zeros(4, dt))
-        r.close()
+    write_runs(tmp_path, ["a-good", "b-bad"])
     (rec.runs_dir(tmp_path) / "b-bad" / rec.HEADER_NAME).write_text('{"dtype": [["tick"')
     return tmp_path
 

@@ -8,7 +8,6 @@ import argparse
 import json
 import re
 
-import numpy as np
 import pytest
 from rich.console import Console
 
@@ -16,7 +15,7 @@ from pam_rt import cli
 from pam_rt.commands import control_cmds, logs, runs
 from pam_rt.commands._common import CommandError
 from pam_rt.manager.journal import LOG_FILE_NAME, Journal
-from pam_rt.runtime import recorder as rec
+from tests.helpers import write_runs
 
 
 class _FakeClient:
@@ -118,12 +117,7 @@ def test_runs_in_80_columns_show_every_id_whole(monkeypatch, tmp_path):
 
 @pytest.fixture
 def state_dir(tmp_path):
-    dt = np.dtype([("tick", "<u8"), ("t", "<f8")])
-    for rid in ("20261215-070500-a", "20261215-070600-b"):
-        r = rec.RunRecorder(tmp_path, rid, dt, {"rate_hz": 1000.0})
-        r.append(np.zeros(4, dt))
-        r.close()
-    return tmp_path
+    return write_runs(tmp_path, ["20261215-070500-a", "20261215-070600-b"])
 
 
 def test_runs_without_a_daemon_read_the_configured_state_dir(capsys, state_dir, tmp_path):
