@@ -26,22 +26,58 @@ from pam_rt.files.model_set import load_model_set
 from pam_rt.ipc import Client
 from pam_rt.model.params import load_plant
 from pam_rt.settings import load_settings
-from tests.helpers import DEADLINE_S, wait_until
+from tests.helpers import (
+    DEADLINE_S,
+    READY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    unlink_shm,
+    wait_until,
+)
 from tests.paths import REPO_ROOT, with_checkout_paths
 
 #: ``--cost=N`` (tests/cost.py): the tests that cost the most CPU.
 pytest_plugins = ["tests.cost"]
 
-#: How long a daemon may take to send READY=1, s.
-READY_TIMEOUT_S = 60.0
 #: A process asked to exit (SIGTERM) must have exited within this long, s.
 EXIT_TIMEOUT_S = 30.0
+
+
+#: Tests that must not overlap one another under pytest-xdist (``--dist loadgroup`` runs a
+#: group's tests one after the other on one worker). "rt": a real-time control loop
+#: (SCHED_FIFO, pinned to ``rt.cpu``) or the real-time twin process (SCHED_FIFO, kept off
+#: that CPU), whose test asserts wall-clock timing: the loop's period, a refusal within
+#: 1 s, a twin that keeps real time or goes stale, bench/latency figures. Two of them at
+#: once would share the pinned CPU and the twin's, and measure each other. Keys are
+#: module paths, or ``path::test`` for one test of a module.
+XDIST_GROUPS = {
+    "rt": (
+        "tests/hil/test_lifecycle_hil.py",
+        "tests/hil/test_protocol_hil.py",
+        "tests/hil/test_sim_fault_hil.py",
+        "tests/hil/test_daemon_hil.py::test_sigkill_of_control_process_manager_takes_over",
+        "tests/integration/test_controlproc_process.py",
+        "tests/integration/test_runtime_simproc.py",
+        "tests/integration/test_runtime_commands.py",
+    ),
+}
+
+
+def _xdist_group(nodeid: str) -> str | None:
+    path, _, rest = nodeid.partition("::")
+    name = rest.split("[")[0]
+    for group, keys in XDIST_GROUPS.items():
+        if path in keys or f"{path}::{name}" in keys:
+            return group
+    return None
 
 
 def pytest_collection_modifyitems(items):
     for item in items:
         if "tests/hil/" in Path(str(item.fspath)).as_posix():
             item.add_marker(pytest.mark.hil)
+        group = _xdist_group(item.nodeid)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 # --------------------------------------------------------------------------- paths
@@ -97,21 +133,12 @@ def rig_settings(rig_config):
 # --------------------------------------------------------------------------- processes
 
 
-def _unlink_shm(prefix: str) -> None:
-    for name in os.listdir("/dev/shm"):
-        if name.startswith(prefix):
-            try:
-                os.unlink(f"/dev/shm/{name}")
-            except OSError:
-                pass
-
-
 @pytest.fixture
 def shm_prefix():
     """A shared-memory prefix no other test uses; what is left under it is unlinked."""
     prefix = f"pamt{os.getpid()}_{uuid.uuid4().hex[:8]}"
     yield prefix
-    _unlink_shm(prefix)
+    unlink_shm(prefix)
 
 
 @pytest.fixture
@@ -154,7 +181,8 @@ class Daemon:
     def __init__(self, tmp: Path, config: Path, overrides: dict | None = None):
         self.tmp = tmp
         cfg = with_checkout_paths(load_raw(config))
-        for dotted, value in (overrides or {}).items():
+        overrides = {"daemon.start_timeout_s": START_TIMEOUT_S, **(overrides or {})}
+        for dotted, value in overrides.items():
             node = cfg
             *parents, last = dotted.split(".")
             for k in parents:
@@ -267,7 +295,7 @@ class Daemon:
         self._closing.set()  # the reader takes the last messages, then ends
         self._reader.join(EXIT_TIMEOUT_S)
         self.notify.close()
-        _unlink_shm(self.prefix)
+        unlink_shm(self.prefix)
         return self.proc.returncode
 
 

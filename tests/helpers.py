@@ -18,6 +18,14 @@ T = TypeVar("T")
 DEADLINE_S = 30.0
 #: Poll interval of :func:`wait_until`, s.
 POLL_S = 0.01
+#: ``daemon.start_timeout_s`` of the tests' daemons, s (config/sim.yaml: 20 s). A control
+#: process's start-up (imports, plant, controller) is about 1.5 s of CPU; with a CPU hog on
+#: every core and the suite's parallel workers it can get under a tenth of a CPU, and once
+#: took over 20 s. A control loop that never ticks still fails, after this long.
+START_TIMEOUT_S = 60.0
+#: How long a test waits for a daemon to be ready (READY=1, or serving after its first
+#: tick), s: longer than its control process may take to start.
+READY_TIMEOUT_S = START_TIMEOUT_S + 30.0
 
 
 def wait_until(pred: Callable[[], T], what: str, timeout_s: float = DEADLINE_S,
@@ -32,6 +40,18 @@ def wait_until(pred: Callable[[], T], what: str, timeout_s: float = DEADLINE_S,
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(poll_s)
+
+
+def unlink_shm(prefix: str) -> None:
+    """Unlink every shared-memory segment whose name starts with ``prefix``."""
+    import os
+
+    for name in os.listdir("/dev/shm"):
+        if name.startswith(prefix):
+            try:
+                os.unlink(f"/dev/shm/{name}")
+            except OSError:
+                pass
 
 
 def daqmx_driver_installed() -> bool:

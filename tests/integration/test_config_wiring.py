@@ -12,7 +12,13 @@ import pytest
 from pam_rt.config import dump, to_mapping
 from pam_rt.ipc import Client
 from pam_rt.runtime.shm import StatusBlock, TelemetryRing, segment_names
-from tests.helpers import DAEMON_POLL_S, daemon_serving, wait_until
+from tests.helpers import (
+    DAEMON_POLL_S,
+    READY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    daemon_serving,
+    wait_until,
+)
 
 #: Loop settings that differ from every default (and from config/sim.yaml).
 LOOP = {"hist_bins": 200, "hist_bin_us": 2.5, "ring_capacity": 4096, "status_every_ticks": 7}
@@ -35,6 +41,7 @@ def daemon(tmp_path, sim_settings, shm_prefix):
     for key, value in LOOP.items():
         assert data["loop"][key] != value
     data["loop"].update(LOOP)
+    data["daemon"]["start_timeout_s"] = START_TIMEOUT_S
     cfg = tmp_path / "wiring.yaml"
     dump(data, cfg)
     sock = tmp_path / "d.sock"
@@ -42,8 +49,8 @@ def daemon(tmp_path, sim_settings, shm_prefix):
     proc = subprocess.Popen([sys.executable, "-c", _RUNNER, str(cfg), str(sock),
                              str(tmp_path / "state"), prefix], stderr=subprocess.PIPE, text=True)
     try:
-        wait_until(lambda: proc.poll() is not None or daemon_serving(sock), "the daemon", 60,
-                   poll_s=DAEMON_POLL_S)
+        wait_until(lambda: proc.poll() is not None or daemon_serving(sock), "the daemon",
+                   READY_TIMEOUT_S, poll_s=DAEMON_POLL_S)
         assert proc.poll() is None, proc.stderr.read()
         yield sock, segment_names(prefix)
     finally:

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,14 @@ import pytest
 
 from pam_rt.ipc import Client, DaemonError
 from pam_rt.runtime import recorder as rec
-from tests.helpers import DAEMON_POLL_S, daemon_serving, wait_until
+from tests.helpers import (
+    DAEMON_POLL_S,
+    READY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    daemon_serving,
+    unlink_shm,
+    wait_until,
+)
 from tests.helpers import required_config_yaml as _required
 
 FAKE = Path(__file__).with_name("test_daemon_fakeloop.py")
@@ -47,32 +55,54 @@ sys.exit(m.run())
 """
 
 
-@pytest.fixture
-def daemon(tmp_path, shm_prefix):
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(_required() + textwrap.dedent("""\
+def _start_daemon(tmp: Path, prefix: str):
+    """The manager (a subprocess) on the stand-in loop, serving; its process with
+    ``sock``, ``state_dir`` and ``prefix``. Stop it with :func:`_stop_daemon`."""
+    cfg = tmp / "cfg.yaml"
+    cfg.write_text(_required() + textwrap.dedent(f"""\
         hal:
           backend: sim
-          sim: {clock: virtual}
+          sim: {{clock: virtual}}
         daemon:
           run_tail_s: 0.05
+          start_timeout_s: {START_TIMEOUT_S}
     """))
-    sock = tmp_path / "d.sock"
-    prefix = shm_prefix
+    sock = tmp / "d.sock"
     proc = subprocess.Popen([sys.executable, "-c", _RUNNER, str(cfg), str(sock),
-                             str(tmp_path / "state"), prefix, str(FAKE)],
+                             str(tmp / "state"), prefix, str(FAKE)],
                             stderr=subprocess.PIPE, text=True)
 
     def up() -> bool:
         assert proc.poll() is None, proc.stderr.read()
         return daemon_serving(sock)
 
-    wait_until(up, "the daemon's first tick", poll_s=DAEMON_POLL_S)
-    proc.sock, proc.state_dir, proc.prefix = sock, tmp_path / "state", prefix
-    yield proc
+    wait_until(up, "the daemon's first tick", READY_TIMEOUT_S, poll_s=DAEMON_POLL_S)
+    proc.sock, proc.state_dir, proc.prefix = sock, tmp / "state", prefix
+    return proc
+
+
+def _stop_daemon(proc) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)
+
+
+@pytest.fixture
+def daemon(tmp_path, shm_prefix):
+    proc = _start_daemon(tmp_path, shm_prefix)
+    yield proc
+    _stop_daemon(proc)
+
+
+@pytest.fixture(scope="module")
+def idle_daemon(tmp_path_factory):
+    """One daemon for the tests that must leave it idle with no run recorded (each checks
+    that it did): a start-up per request would cost a second of CPU each."""
+    prefix = f"pamt{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    proc = _start_daemon(tmp_path_factory.mktemp("idle"), prefix)
+    yield proc
+    _stop_daemon(proc)
+    unlink_shm(prefix)
 
 
 def _wait_run_end(c, rid):
@@ -143,7 +173,8 @@ def test_trajectory_run_recorded_and_segmented(daemon):
         ({"trajectory": _TRAJ, "source": "x" * 5000}, "BAD_REQUEST"),
     ],
 )
-def test_invalid_start_changes_nothing(daemon, args, code):
+def test_invalid_start_changes_nothing(idle_daemon, args, code):
+    daemon = idle_daemon
     with Client(daemon.sock) as c:
         before = c.request("status")
         with pytest.raises(DaemonError) as e:
@@ -159,8 +190,8 @@ def test_invalid_start_changes_nothing(daemon, args, code):
         (daemon.state_dir / "runs").iterdir())
 
 
-def test_bad_requests(daemon):
-    with Client(daemon.sock) as c:
+def test_bad_requests(idle_daemon):
+    with Client(idle_daemon.sock) as c:
         for cmd, kw, code in [("fly", {}, "UNKNOWN_COMMAND"), ("hold", {"angle_rad": 9.0},
                               "NOT_ALLOWED"), ("hold", {"angle_rad": "up"}, "BAD_REQUEST"),
                               ("stop", {"x": 1}, "BAD_REQUEST"),

@@ -20,7 +20,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pam_rt.ipc import ERROR_CODES, Client, DaemonError
-from tests.helpers import DAEMON_POLL_S, daemon_serving, required_config_yaml
+from tests.helpers import (
+    DAEMON_POLL_S,
+    READY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    daemon_serving,
+    required_config_yaml,
+)
 
 FAKE = next(Path(__file__).parents[1].rglob("test_daemon_fakeloop.py"))
 
@@ -49,15 +55,16 @@ TRAJ = textwrap.dedent("""\
 def daemon(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("proto")
     cfg = tmp / "cfg.yaml"
-    cfg.write_text(required_config_yaml() + textwrap.dedent("""\
+    cfg.write_text(required_config_yaml() + textwrap.dedent(f"""\
         hal:
           backend: sim
-          sim: {clock: virtual}
+          sim: {{clock: virtual}}
         daemon:
           run_tail_s: 0.05
           max_clients: 16
           client_idle_s: 30.0
           client_request_s: 2.0
+          start_timeout_s: {START_TIMEOUT_S}
     """))
     sock = tmp / "d.sock"
     prefix = f"pamrt_it_{os.getpid()}_{tmp.name[-8:]}"
@@ -67,7 +74,7 @@ def daemon(tmp_path_factory):
     t0 = time.monotonic()
     while not daemon_serving(sock):
         assert proc.poll() is None, (tmp / "daemon.log").read_text()
-        assert time.monotonic() - t0 < 30, "daemon did not come up"
+        assert time.monotonic() - t0 < READY_TIMEOUT_S, "daemon did not come up"
         time.sleep(DAEMON_POLL_S)
     proc.sock, proc.state_dir, proc.tmp = sock, tmp / "state", tmp
     proc.log = lambda: (tmp / "daemon.log").read_text()
