@@ -30,6 +30,7 @@ from tests.helpers import (
     DEADLINE_S,
     READY_TIMEOUT_S,
     START_TIMEOUT_S,
+    run_cli,
     unlink_shm,
     wait_until,
 )
@@ -241,24 +242,36 @@ class Daemon:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
-    def cli(self, *args: str, check: bool = True, timeout: float = 120) -> tuple[int, dict]:
-        """Run ``pam-rt ARGS --socket S --json``; (exit code, parsed JSON or {})."""
-        p = subprocess.run([sys.executable, "-m", "pam_rt.cli", *args, "--socket",
-                            str(self.socket), "--json"], capture_output=True, text=True,
-                           timeout=timeout)
-        try:
-            out = json.loads(p.stdout) if p.stdout.strip() else {}
-        except ValueError:
-            out = {"stdout": p.stdout}
-        if check and p.returncode != 0:
-            raise AssertionError(f"pam-rt {' '.join(args)} -> {p.returncode}: {p.stdout}"
-                                 f"{p.stderr}\n--- daemon log:\n{self.log()}")
-        out.setdefault("_stderr", p.stderr)
-        return p.returncode, out
+    def cli(self, *args: str, check: bool = True, timeout: float = 120,
+            process: bool = False) -> tuple[int, dict]:
+        """``pam-rt ARGS --socket S --json``; (exit code, parsed JSON or {}).
 
-    def status(self) -> dict:
+        By default ``pam_rt.cli.main`` in this process (stdout and stderr captured): the
+        same parser, command and client code, without a Python start-up per call (half a
+        second of CPU, seconds on a loaded machine). ``process=True`` runs it as its own
+        process (``python -m pam_rt.cli``, ``timeout`` s), as a user does, and from
+        another thread than the main one (the in-process call's Ctrl-C handling needs it).
+        """
+        argv = [*args, "--socket", str(self.socket), "--json"]
+        if process:
+            p = subprocess.run([sys.executable, "-m", "pam_rt.cli", *argv],
+                               capture_output=True, text=True, timeout=timeout)
+            rc, stdout, stderr = p.returncode, p.stdout, p.stderr
+        else:
+            rc, stdout, stderr = run_cli(argv)
+        try:
+            out = json.loads(stdout) if stdout.strip() else {}
+        except ValueError:
+            out = {"stdout": stdout}
+        if check and rc != 0:
+            raise AssertionError(f"pam-rt {' '.join(args)} -> {rc}: {stdout}"
+                                 f"{stderr}\n--- daemon log:\n{self.log()}")
+        out.setdefault("_stderr", stderr)
+        return rc, out
+
+    def status(self, process: bool = False) -> dict:
         """``pam-rt status --json``."""
-        return self.cli("status")[1]
+        return self.cli("status", process=process)[1]
 
     def request(self, cmd: str, **args) -> dict:
         """One request on the socket from this process. For polling: a CLI process per

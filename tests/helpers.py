@@ -54,6 +54,23 @@ def unlink_shm(prefix: str) -> None:
                 pass
 
 
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """``pam_rt.cli.main(argv)`` in this process: (exit code, stdout, stderr). An argparse
+    error (SystemExit) gives its code, as the program's exit would."""
+    import contextlib
+    import io
+
+    from pam_rt import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main(argv)
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else 1
+    return rc, out.getvalue(), err.getvalue()
+
+
 def daqmx_driver_installed() -> bool:
     """Whether the NI-DAQmx C library is installed (tests of the no-driver path skip)."""
     try:

@@ -22,10 +22,20 @@ from tests.helpers import VIRTUAL, steps_yaml, wait_until
 ENDLESS = steps_yaml("uxendless", start=0.3, angles=[0.6], dwell_s=100.0, transition_s=1.5)
 
 
+def _ctrl_c_reaches_it() -> None:
+    """In the client (before exec): SIGINT at its default, as a shell in a terminal starts
+    a command, so that Python turns it into KeyboardInterrupt. pytest started in the
+    background (``cmd &`` in a script) has SIGINT ignored, and a child would inherit that
+    (Python keeps an ignored SIGINT ignored: Ctrl-C would do nothing)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _client(d, *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "pam_rt.cli", *args, "--socket",
                              str(d.socket)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=dict(os.environ, COLUMNS="80"))
+                            text=True, env=dict(os.environ, COLUMNS="80",
+                                                PYTHONFAULTHANDLER="1"),
+                            preexec_fn=_ctrl_c_reaches_it)
 
 
 def _tracking(d, since: float = 0.2) -> dict:
@@ -34,7 +44,13 @@ def _tracking(d, since: float = 0.2) -> dict:
 
 
 def _finish(p: subprocess.Popen) -> tuple[int, str, str]:
-    out, err = p.communicate(timeout=120)
+    try:
+        out, err = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        # where it hangs: SIGABRT makes faulthandler print every thread's stack
+        p.send_signal(signal.SIGABRT)
+        out, err = p.communicate(timeout=60)
+        raise AssertionError(f"the client did not end; its stacks:\n{err[-4000:]}") from None
     return p.returncode, out, err
 
 
@@ -94,7 +110,8 @@ def test_watch_ends_cleanly_on_ctrl_c_and_its_json_is_ndjson(make_daemon):
     master, slave = pty.openpty()
     p = subprocess.Popen([sys.executable, "-m", "pam_rt.cli", "status", "--watch",
                           "--socket", str(d.socket)], stdout=slave, stderr=subprocess.PIPE,
-                         text=True, env=dict(os.environ, COLUMNS="80", TERM="xterm"))
+                         text=True, env=dict(os.environ, COLUMNS="80", TERM="xterm"),
+                         preexec_fn=_ctrl_c_reaches_it)
     os.close(slave)
     seen = b""
     deadline = time.monotonic() + 60

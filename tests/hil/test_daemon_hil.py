@@ -135,7 +135,7 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     requests and a second client hammering status do not disturb it."""
     d = make_daemon(VIRTUAL)
     path = traj(TRACKED)
-    st0 = d.status()
+    st0 = d.status(process=True)  # the CLI as a program (elsewhere: in this process)
     assert st0["state"] == "IDLE" and st0["clock"] == "virtual"
     # the loop's clock never skips a slot: a loaded host costs only wall time
     assert st0["missed_slots"] == 0 and st0["largest_gap_s"] == pytest.approx(0.001)
@@ -143,8 +143,8 @@ def test_track_record_export_with_noisy_clients(make_daemon, traj, tmp_path):
     assert "READY=1" in d.poll_notify()
 
     result = {}
-    t = threading.Thread(target=lambda: result.update(
-        zip(("rc", "out"), d.cli("start", path, "--wait", check=False), strict=True)))
+    t = threading.Thread(target=lambda: result.update(zip(
+        ("rc", "out"), d.cli("start", path, "--wait", check=False, process=True), strict=True)))
     t.start()
     _wait_elapsed(d, 0.2)
     # (in-process requests here: they land while the run goes on, however loaded the
