@@ -63,12 +63,18 @@ XDIST_GROUPS = {
 }
 
 
-def _xdist_group(nodeid: str) -> str | None:
-    path, _, rest = nodeid.partition("::")
+def _xdist_group(item) -> str | None:
+    """The item's xdist group: its XDIST_GROUPS entry, else its module's path when it uses
+    a module- or class-scoped fixture of its module (the workers would each set it up:
+    an identification, a design, a daemon), else None (any worker)."""
+    path, _, rest = item.nodeid.partition("::")
     name = rest.split("[")[0]
     for group, keys in XDIST_GROUPS.items():
         if path in keys or f"{path}::{name}" in keys:
             return group
+    for defs in item._fixtureinfo.name2fixturedefs.values():
+        if any(d.scope in ("module", "class") and d.baseid.startswith(path) for d in defs):
+            return path
     return None
 
 
@@ -76,7 +82,7 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if "tests/hil/" in Path(str(item.fspath)).as_posix():
             item.add_marker(pytest.mark.hil)
-        group = _xdist_group(item.nodeid)
+        group = _xdist_group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
 
