@@ -81,7 +81,9 @@ def test_startup_shows_waiting_for_device_then_runs_when_the_chassis_appears(
     def on_sleep(clock):
         st = shm.status.read(percentiles=False)
         seen.append((st["state"], st["fault"], st["fault_reason"]))
-        StopRequest.requested = True  # the loop ends after its first tick
+        # the loop ends after its first tick; monkeypatch puts the flag back after the
+        # test (a set flag left behind ends every later loop of this worker at once)
+        monkeypatch.setattr(StopRequest, "requested", True)
 
     with daqmx_interpreter(FakeAi(healthy_v)) as interp:
         calls = _absent_for(interp, 30)  # 30 retries: 1.5 s at retry_interval_s

@@ -13,6 +13,7 @@ machine; the CLI's status is tested in test_daemon_hil).
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -45,7 +46,10 @@ pytestmark = pytest.mark.slow
 PERIOD_US, PERIOD_TOL_US = 1000.0, 50.0
 #: A second daemon must refuse within this long (the acceptance), s, beyond what starting
 #: the program costs (``pam-rt daemon --help``: over 1 s itself on a loaded 2-core machine);
-#: best of a few tries, so a moment of contention does not decide it.
+#: best of a few tries, so a moment of contention does not decide it. Each try measures
+#: the program's start right before the refusal, and on a loaded machine (the start's wall
+#: time a multiple of its CPU time) the bound stretches by that factor: a CPU hog on every
+#: core stretches the start and the refusal alike (seconds each), a wait does not.
 REFUSE_S, REFUSE_TRIES = 1.0, 3
 
 
@@ -237,35 +241,37 @@ def _second_daemon(d: Daemon, socket_path, state_dir, prefix: str) -> tuple[int,
     return p.returncode, took, err
 
 
-def _program_start_s() -> float:
-    """What starting ``pam-rt daemon`` costs before it does anything, s (best of a few)."""
-    best = float("inf")
-    for _ in range(REFUSE_TRIES):
-        t0 = time.monotonic()
-        subprocess.run([sys.executable, "-m", "pam_rt.cli", "daemon", "--help"],
-                       stdout=subprocess.DEVNULL, check=True)
-        best = min(best, time.monotonic() - t0)
-    return best
+def _program_start() -> tuple[float, float]:
+    """What starting ``pam-rt daemon`` costs before it does anything: (wall time, stretch),
+    s and the wall time over the CPU time it took (about 1 on an idle machine)."""
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "pam_rt.cli", "daemon", "--help"],
+                   stdout=subprocess.DEVNULL, check=True)
+    wall = time.monotonic() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime)
+    return wall, max(1.0, wall / max(cpu, 1e-3))
 
 
 def test_second_daemon_refuses_within_1s_and_spawns_nothing(make_daemon, traj, tmp_path):
     d = make_daemon(REALTIME)
     started = _start_tracking(d, traj(LONG), 0.5)
     first = d.proc.pid
-    base = _program_start_s()
     cases = {"same socket and state dir": (d.socket, d.state_dir),
              "same socket": (d.socket, tmp_path / "other_state"),
              "same state dir": (tmp_path / "other.sock", d.state_dir)}
     for k, (sock, state) in enumerate(cases.values()):
         best = float("inf")
         for n in range(REFUSE_TRIES):
+            base, stretch = _program_start()
             rc, took, err = _second_daemon(d, sock, state, f"pamrt_hil2_{os.getpid()}_{k}{n}")
             assert rc == 3 and f"pid {first}" in err and "refusing" in err, err
             assert len(err.strip().splitlines()) == 1, err  # one line naming the other
-            best = min(best, took - base)
+            best = min(best, (took - base) / stretch)
             if best < REFUSE_S:
                 break
-        assert best < REFUSE_S, (sock, state, best, base)
+        assert best < REFUSE_S, (sock, state, best, base, stretch)
     st = d.request("status")  # the first daemon did not notice
     assert st["fault"] is None and st["state"] in ("TRACKING", "HOLD"), st
     last = _wait_run(d, started["run_id"], timeout=60)
