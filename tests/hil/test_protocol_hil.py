@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from pam_rt.ipc import ERROR_CODES, Client, DaemonError
 from tests.conftest import Daemon
+from tests.hil.test_daemon_hil import REALTIME
 from tests.paths import SIM_CONFIG
 
 pytestmark = pytest.mark.slow
@@ -26,8 +27,11 @@ SAFE_V = 4.7  # calibration/valve.yaml safe_voltage_V
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
+    # the real-time twin as in test_daemon_hil (REALTIME): the fuzz must not disturb the
+    # loop; a twin stall of a loaded host (a STALE_INPUT fault at the 20 ms default) is
+    # not what this tests
     d = Daemon(tmp_path_factory.mktemp("proto_hil"), SIM_CONFIG,
-               {"daemon.client_request_s": 2.0, "daemon.max_clients": 16}).start()
+               {**REALTIME, "daemon.client_request_s": 2.0, "daemon.max_clients": 16}).start()
     yield d
     d.stop()
 
