@@ -14,7 +14,7 @@ from pam_rt.config import dump, to_mapping
 from pam_rt.runtime.shm import TELEMETRY_DTYPE, AckCode, Cmd, ShmSet
 from pam_rt.runtime.supervisor import Fault, State
 from pam_rt.twin import process as twin_process
-from tests.helpers import wait_until
+from tests.helpers import READY_TIMEOUT_S, wait_until
 
 
 @pytest.fixture
@@ -34,7 +34,9 @@ def rig(shm_prefix, start_twin, sim_config, sim_settings):
             p = subprocess.Popen([sys.executable, "-m", "pam_rt.runtime.controlproc",
                                   "--config", str(config), "--shm-prefix", shm_prefix])
             procs.append(p)
-            wait_until(lambda: shm.status.read().get("pid") == p.pid, "the loop to start")
+            # a control process's start-up, CPU-starved on a loaded host (as in a daemon)
+            wait_until(lambda: shm.status.read().get("pid") == p.pid, "the loop to start",
+                       READY_TIMEOUT_S)
             return p
 
         buf = np.empty(4096, TELEMETRY_DTYPE)
