@@ -26,19 +26,65 @@ from pam_rt.files.model_set import load_model_set
 from pam_rt.ipc import Client
 from pam_rt.model.params import load_plant
 from pam_rt.settings import load_settings
-from tests.helpers import DEADLINE_S, wait_until
+from tests.helpers import (
+    DEADLINE_S,
+    READY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    run_cli,
+    unlink_shm,
+    wait_until,
+)
 from tests.paths import REPO_ROOT, with_checkout_paths
 
-#: How long a daemon may take to send READY=1, s.
-READY_TIMEOUT_S = 60.0
+#: ``--cost=N`` (tests/cost.py): the tests that cost the most CPU.
+pytest_plugins = ["tests.cost"]
+
 #: A process asked to exit (SIGTERM) must have exited within this long, s.
 EXIT_TIMEOUT_S = 30.0
+
+
+#: Tests that must not overlap one another under pytest-xdist (``--dist loadgroup`` runs a
+#: group's tests one after the other on one worker). "rt": a real-time control loop
+#: (SCHED_FIFO, pinned to ``rt.cpu``) or the real-time twin process (SCHED_FIFO, kept off
+#: that CPU), whose test asserts wall-clock timing: the loop's period, a refusal within
+#: 1 s, a twin that keeps real time or goes stale, bench/latency figures. Two of them at
+#: once would share the pinned CPU and the twin's, and measure each other. Keys are
+#: module paths, or ``path::test`` for one test of a module.
+XDIST_GROUPS = {
+    "rt": (
+        "tests/hil/test_lifecycle_hil.py",
+        "tests/hil/test_protocol_hil.py",
+        "tests/hil/test_sim_fault_hil.py",
+        "tests/hil/test_daemon_hil.py::test_sigkill_of_control_process_manager_takes_over",
+        "tests/integration/test_controlproc_process.py",
+        "tests/integration/test_runtime_simproc.py",
+        "tests/integration/test_runtime_commands.py",
+    ),
+}
+
+
+def _xdist_group(item) -> str | None:
+    """The item's xdist group: its XDIST_GROUPS entry, else its module's path when it uses
+    a module- or class-scoped fixture of its module (the workers would each set it up:
+    an identification, a design, a daemon), else None (any worker)."""
+    path, _, rest = item.nodeid.partition("::")
+    name = rest.split("[")[0]
+    for group, keys in XDIST_GROUPS.items():
+        if path in keys or f"{path}::{name}" in keys:
+            return group
+    for defs in item._fixtureinfo.name2fixturedefs.values():
+        if any(d.scope in ("module", "class") and d.baseid.startswith(path) for d in defs):
+            return path
+    return None
 
 
 def pytest_collection_modifyitems(items):
     for item in items:
         if "tests/hil/" in Path(str(item.fspath)).as_posix():
             item.add_marker(pytest.mark.hil)
+        group = _xdist_group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 # --------------------------------------------------------------------------- paths
@@ -94,21 +140,12 @@ def rig_settings(rig_config):
 # --------------------------------------------------------------------------- processes
 
 
-def _unlink_shm(prefix: str) -> None:
-    for name in os.listdir("/dev/shm"):
-        if name.startswith(prefix):
-            try:
-                os.unlink(f"/dev/shm/{name}")
-            except OSError:
-                pass
-
-
 @pytest.fixture
 def shm_prefix():
     """A shared-memory prefix no other test uses; what is left under it is unlinked."""
     prefix = f"pamt{os.getpid()}_{uuid.uuid4().hex[:8]}"
     yield prefix
-    _unlink_shm(prefix)
+    unlink_shm(prefix)
 
 
 @pytest.fixture
@@ -151,7 +188,8 @@ class Daemon:
     def __init__(self, tmp: Path, config: Path, overrides: dict | None = None):
         self.tmp = tmp
         cfg = with_checkout_paths(load_raw(config))
-        for dotted, value in (overrides or {}).items():
+        overrides = {"daemon.start_timeout_s": START_TIMEOUT_S, **(overrides or {})}
+        for dotted, value in overrides.items():
             node = cfg
             *parents, last = dotted.split(".")
             for k in parents:
@@ -210,24 +248,36 @@ class Daemon:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
-    def cli(self, *args: str, check: bool = True, timeout: float = 120) -> tuple[int, dict]:
-        """Run ``pam-rt ARGS --socket S --json``; (exit code, parsed JSON or {})."""
-        p = subprocess.run([sys.executable, "-m", "pam_rt.cli", *args, "--socket",
-                            str(self.socket), "--json"], capture_output=True, text=True,
-                           timeout=timeout)
-        try:
-            out = json.loads(p.stdout) if p.stdout.strip() else {}
-        except ValueError:
-            out = {"stdout": p.stdout}
-        if check and p.returncode != 0:
-            raise AssertionError(f"pam-rt {' '.join(args)} -> {p.returncode}: {p.stdout}"
-                                 f"{p.stderr}\n--- daemon log:\n{self.log()}")
-        out.setdefault("_stderr", p.stderr)
-        return p.returncode, out
+    def cli(self, *args: str, check: bool = True, timeout: float = 120,
+            process: bool = False) -> tuple[int, dict]:
+        """``pam-rt ARGS --socket S --json``; (exit code, parsed JSON or {}).
 
-    def status(self) -> dict:
+        By default ``pam_rt.cli.main`` in this process (stdout and stderr captured): the
+        same parser, command and client code, without a Python start-up per call (half a
+        second of CPU, seconds on a loaded machine). ``process=True`` runs it as its own
+        process (``python -m pam_rt.cli``, ``timeout`` s), as a user does, and from
+        another thread than the main one (the in-process call's Ctrl-C handling needs it).
+        """
+        argv = [*args, "--socket", str(self.socket), "--json"]
+        if process:
+            p = subprocess.run([sys.executable, "-m", "pam_rt.cli", *argv],
+                               capture_output=True, text=True, timeout=timeout)
+            rc, stdout, stderr = p.returncode, p.stdout, p.stderr
+        else:
+            rc, stdout, stderr = run_cli(argv)
+        try:
+            out = json.loads(stdout) if stdout.strip() else {}
+        except ValueError:
+            out = {"stdout": stdout}
+        if check and rc != 0:
+            raise AssertionError(f"pam-rt {' '.join(args)} -> {rc}: {stdout}"
+                                 f"{stderr}\n--- daemon log:\n{self.log()}")
+        out.setdefault("_stderr", stderr)
+        return rc, out
+
+    def status(self, process: bool = False) -> dict:
         """``pam-rt status --json``."""
-        return self.cli("status")[1]
+        return self.cli("status", process=process)[1]
 
     def request(self, cmd: str, **args) -> dict:
         """One request on the socket from this process. For polling: a CLI process per
@@ -264,7 +314,7 @@ class Daemon:
         self._closing.set()  # the reader takes the last messages, then ends
         self._reader.join(EXIT_TIMEOUT_S)
         self.notify.close()
-        _unlink_shm(self.prefix)
+        unlink_shm(self.prefix)
         return self.proc.returncode
 
 

@@ -18,6 +18,14 @@ T = TypeVar("T")
 DEADLINE_S = 30.0
 #: Poll interval of :func:`wait_until`, s.
 POLL_S = 0.01
+#: ``daemon.start_timeout_s`` of the tests' daemons, s (config/sim.yaml: 20 s). A control
+#: process's start-up (imports, plant, controller) is about 1.5 s of CPU; with a CPU hog on
+#: every core and the suite's parallel workers it can get under a tenth of a CPU, and once
+#: took over 20 s. A control loop that never ticks still fails, after this long.
+START_TIMEOUT_S = 60.0
+#: How long a test waits for a daemon to be ready (READY=1, or serving after its first
+#: tick), s: longer than its control process may take to start.
+READY_TIMEOUT_S = START_TIMEOUT_S + 30.0
 
 
 def wait_until(pred: Callable[[], T], what: str, timeout_s: float = DEADLINE_S,
@@ -32,6 +40,35 @@ def wait_until(pred: Callable[[], T], what: str, timeout_s: float = DEADLINE_S,
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
         time.sleep(poll_s)
+
+
+def unlink_shm(prefix: str) -> None:
+    """Unlink every shared-memory segment whose name starts with ``prefix``."""
+    import os
+
+    for name in os.listdir("/dev/shm"):
+        if name.startswith(prefix):
+            try:
+                os.unlink(f"/dev/shm/{name}")
+            except OSError:
+                pass
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """``pam_rt.cli.main(argv)`` in this process: (exit code, stdout, stderr). An argparse
+    error (SystemExit) gives its code, as the program's exit would."""
+    import contextlib
+    import io
+
+    from pam_rt import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main(argv)
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else 1
+    return rc, out.getvalue(), err.getvalue()
 
 
 def daqmx_driver_installed() -> bool:
@@ -88,3 +125,33 @@ def daemon_serving(sock) -> bool:
             return not c.request("status").get("starting", False)
     except DaemonError:
         return False
+
+
+#: Daemon overrides for tests that need no wall time: the twin inside the control process
+#: on the loop's clock (a host stall pauses plant and loop together), paced at
+#: ``VIRTUAL_SPEED`` x real time (``loop.virtual_speed``).
+VIRTUAL_SPEED = 4.0
+VIRTUAL = {"hal.sim.clock": "virtual", "loop.virtual_speed": VIRTUAL_SPEED}
+
+
+def steps_yaml(name: str, start: float, angles: list[float], dwell_s: float,
+               transition_s: float) -> str:
+    """A ``kind: steps`` trajectory file's text: from ``start`` (rad) through ``angles``
+    (rad), each transition ``transition_s`` long and each dwell ``dwell_s`` long (s)."""
+    steps = "".join(f"  - angle: {a}\n" for a in angles)
+    return (f"name: {name}\nkind: steps\nstart: {start}\ndwell_s: {dwell_s}\n"
+            f"transition_s: {transition_s}\nsteps:\n{steps}")
+
+
+def write_runs(state_dir: Path, run_ids: list[str]) -> Path:
+    """Record a tiny complete run (4 ticks) under each id in ``state_dir``; the dir."""
+    import numpy as np
+
+    from pam_rt.runtime import recorder as rec
+
+    dt = np.dtype([("tick", "<u8"), ("t", "<f8")])
+    for rid in run_ids:
+        r = rec.RunRecorder(state_dir, rid, dt, {"rate_hz": 1000.0})
+        r.append(np.zeros(4, dt))
+        r.close()
+    return state_dir
