@@ -163,10 +163,10 @@ def test_any_voltage_sequence_stays_physical(plant, volts, hold, dt, theta0):
     tw = Twin(plant, theta0=theta0)
     # Adiabatic expansion/compression while the muscle moves faster than the valve can
     # refill/vent takes p a little below atmosphere or above supply (a few 0.01 bar
-    # on a stop impact, up to 0.1 bar at full fill onto the upper stop with the inertia
-    # and friction fitted to Table 3; the 0.1 ms reference agrees): physical, unlike an
-    # overshoot.
-    tol = 0.12
+    # on a stop impact, up to 0.123 bar at full fill onto the upper stop with the inertia
+    # and friction fitted to Table 3: 8 V, 1 V, then 92 ms at 10 V from 0 rad, where a
+    # 10 us reference gives the same 6.1232 bar): physical, unlike an overshoot.
+    tol = 0.14
     tol_vac = 0.1
     for u in volts:
         for _ in range(hold):
