@@ -20,6 +20,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from hypothesis import settings as hypothesis_settings
 
 from pam_rt.config import dump, load_raw
 from pam_rt.files.model_set import load_model_set
@@ -35,6 +36,13 @@ from tests.helpers import (
     wait_until,
 )
 from tests.paths import REPO_ROOT, with_checkout_paths
+
+#: In CI (``CI`` set, as .ci/run sets it) hypothesis draws the same examples every run: a
+#: fresh machine has no example database, and whether a change lands must not depend on a
+#: random draw. Elsewhere it explores anew each run.
+hypothesis_settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    hypothesis_settings.load_profile("ci")
 
 #: ``--cost=N`` (tests/cost.py): the tests that cost the most CPU.
 pytest_plugins = ["tests.cost"]
