@@ -110,9 +110,10 @@ def test_a_frozen_twin_is_a_hal_fault(twin):
     wait_until(declared_gone, "the frozen twin to be declared gone", poll_s=0.005)
     # declared gone after TWIN_STALE_S without a heartbeat, not before
     assert time.monotonic() - t0 >= TWIN_STALE_S
-    frozen = _heartbeat(hal)
+    # no snapshot while it is stopped: SIGSTOP may have caught it in the middle of writing
+    # its state block, which then never reads as stable (seen once in CI)
     p.send_signal(signal.SIGCONT)
-    wait_until(lambda: _heartbeat(hal) > frozen, "the twin to run again")
+    _twin_steps(hal)  # it runs again
     hal.read(out)  # alive again: no fault
 
 
