@@ -62,20 +62,26 @@ def test_tracks_a_ramp_with_its_slope():
     assert v.omega == om
 
 
-def _peak_bytes(step) -> int:
-    """Peak traced memory above the start while ``step`` runs 10000 times."""
+def _peak_bytes(step, tries: int = 3) -> int:
+    """Peak traced memory above the start while ``step`` runs 10000 times: the least of
+    ``tries`` measurements. tracemalloc traces every thread of the process, and under
+    pytest-xdist the worker's I/O thread allocates now and then (seen: 1467 bytes once);
+    an allocation in ``step`` itself shows in every try."""
     for _ in range(100):
         step(0.1, 1e-3)
-    tracemalloc.start()
-    try:
-        start, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for _ in range(10000):
-            step(0.2, 1e-3)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    return peak - start
+    peaks = []
+    for _ in range(tries):
+        tracemalloc.start()
+        try:
+            start, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            for _ in range(10000):
+                step(0.2, 1e-3)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        peaks.append(peak - start)
+    return min(peaks)
 
 
 class _FloatsOnly:
