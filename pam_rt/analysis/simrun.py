@@ -41,8 +41,8 @@ __all__ = ["SimRunResult", "run_sim", "parse_perturb", "RUN_KEYS", "SCORES"]
 #: Progress callback period, ticks.
 PROGRESS_EVERY = 2000
 #: The keys of :attr:`SimRunResult.info` that say what was run (in report order).
-RUN_KEYS = ("outer", "feedforward", "feedforward_hysteresis", "controller", "controller_name",
-            "rate_hz", "seed", "perturb")
+RUN_KEYS = ("outer", "feedforward", "feedforward_hysteresis", "feedforward_hysteresis_gain",
+            "controller", "controller_name", "rate_hz", "seed", "perturb")
 #: What a run's metrics may score: the twin's true state, or what the loop measured
 #: (angle) and estimated (velocity), as the daemon's recorded runs are scored.
 SCORES = ("true", "measured")
@@ -231,6 +231,7 @@ def run_sim(
         "outer": settings.outer,
         "feedforward": settings.feedforward,
         "feedforward_hysteresis": settings.feedforward_hysteresis,
+        "feedforward_hysteresis_gain": settings.feedforward_hysteresis_gain,
         "controller": settings.controller if settings.outer == "hinf" else None,
         "controller_name": (cascade.controller_file.name
                             if settings.outer == "hinf" and cascade.controller_file is not None

@@ -101,7 +101,8 @@ class Cascade:
         nominal = None
         if controller is not None:
             nominal = (controller.nominal.j, controller.nominal.c, controller.nominal.k)
-        hyst = HysteresisCompensation(plant, self.period_s) if s.feedforward_hysteresis else None
+        hyst = (HysteresisCompensation(plant, self.period_s, s.feedforward_hysteresis_gain)
+                if s.feedforward_hysteresis else None)
         self.ff: Feedforward = make_feedforward(
             s.feedforward, nominal=nominal, model_set=model_set, source=ms_src, hysteresis=hyst
         )

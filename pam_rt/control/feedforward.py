@@ -24,7 +24,13 @@ hysteresis is compensated along the reference: the Dahl element of calibration/
 muscle.yaml (the twin's function, driven by the reference's muscle-length rate
 L_r' = -r(theta_r) r') gives the force F_h the muscle adds, and
 
-    p_ff += -F_h / (dF/dp at kappa(r))
+    p_ff += -g F_h / (dF/dp at kappa(r))
+
+with g = ``control.feedforward_hysteresis_gain`` (0..1.5): the fraction of the modelled
+force cancelled. The element is driven by the reference, not by the arm, so a full
+cancellation drops the pressure by 2 h / (dF/dp) at a descent's start whether or not
+the arm follows, and a muscle stronger than its map then falls ahead of the reference;
+half of it takes most of the break-away lag out (docs/lsdp.md, "Hysteresis").
 
 The identified static map is taken at rest (F_h = 0); on a descent the element adds
 tension and on a climb it removes it, which the slow outer loop otherwise has to
@@ -107,7 +113,9 @@ class HysteresisCompensation:
     which for dt = n T is n Euler steps exactly; dt = 0 evaluates without advancing.
     """
 
-    def __init__(self, plant: PlantParams, period_s: float):
+    def __init__(self, plant: PlantParams, period_s: float, gain: float = 1.0):
+        if not 0.0 <= gain <= 1.5:
+            raise ValueError(f"hysteresis compensation gain must lie in [0, 1.5], got {gain}")
         self.mech = plant.mechanism
         mus = plant.muscle
         self.fm = mus.force_map
@@ -115,6 +123,7 @@ class HysteresisCompensation:
         self.kap_per_m = 100.0 / mus.nominal_length_m
         self.T = float(period_s)
         self.f_h = 0.0
+        self.gain = float(gain)
 
     def reset(self) -> None:
         self.f_h = 0.0
@@ -135,7 +144,7 @@ class HysteresisCompensation:
         dfdp = force_coeffs(kappa, self.fm)[1]
         if dfdp <= 0.0:
             return 0.0, 0.0
-        return -self.f_h / dfdp, -rate / dfdp
+        return -self.gain * self.f_h / dfdp, -self.gain * rate / dfdp
 
 
 class ScheduledFeedforward(Feedforward):

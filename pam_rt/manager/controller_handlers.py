@@ -46,7 +46,8 @@ def describe(control: ControlSettings, period_s: float,
     """What ``control`` runs at ``period_s`` [s]: file, outer loop, feedforward, rate,
     order, nominal model (JSON style: units in the names)."""
     out: dict[str, Any] = {"outer": control.outer, "feedforward": control.feedforward,
-                           "feedforward_hysteresis": control.feedforward_hysteresis}
+                           "feedforward_hysteresis": control.feedforward_hysteresis,
+                           "feedforward_hysteresis_gain": control.feedforward_hysteresis_gain}
     if control.outer == "hinf":
         info = file_info(control.controller)
         cf = load_controller_file(control.controller)

@@ -69,6 +69,10 @@ class ControlSettings:
     #: With feedforward "scheduled": also cancel the muscle's hysteresis force (the
     #: Dahl element of calibration/muscle.yaml) along the reference.
     feedforward_hysteresis: bool = False
+    #: The fraction of the modelled hysteresis force the compensation cancels (0..1.5),
+    #: dimensionless: the element's size and the force map's slope both vary from
+    #: muscle to muscle, and over-cancelling drops the arm at a descent's start.
+    feedforward_hysteresis_gain: float = spec(default=1.0, ge=0.0, le=1.5)
     #: Pressure demand limits of the outer loop (anti-windup acts against these), bar gauge.
     pressure_min_bar: float = spec(default=0.0, ge=0.0)
     pressure_max_bar: float = spec(default=4.0, gt=0.0, le=6.0)

@@ -126,3 +126,23 @@ def test_hysteresis_one_step_of_n_periods_equals_n_steps(plant, n):
         one.step(0.7, 0.5, 1.0, 1e-3)
     one.step(0.7, -0.4, 1.2, 1e-3)
     assert abs(one.f_h - ref.f_h) > 0.01 * (n - 1) / n  # one period is not the gap
+
+
+def test_hysteresis_gain_scales_the_compensation_and_not_the_element(plant):
+    """``feedforward_hysteresis_gain`` g cancels the fraction g of the modelled force: the
+    element itself (F_h) evolves as at full gain, the pressure and its rate are g times
+    the full ones; a gain outside 0..1.5 is refused."""
+    from pam_rt.control.feedforward import HysteresisCompensation
+
+    full, half = HysteresisCompensation(plant, 1e-3), HysteresisCompensation(plant, 1e-3, 0.5)
+    off = HysteresisCompensation(plant, 1e-3, 0.0)
+    for rd in [0.5] * 300 + [-0.4] * 30:  # a climb, then the start of a descent
+        a, ad = full.step(0.9, rd, 1.3, 1e-3)
+        b, bd = half.step(0.9, rd, 1.3, 1e-3)
+        c, _ = off.step(0.9, rd, 1.3, 1e-3)
+    assert half.f_h == full.f_h and full.f_h != 0.0
+    assert b == pytest.approx(0.5 * a, rel=1e-12) and bd == pytest.approx(0.5 * ad, rel=1e-12)
+    assert abs(a) > 1e-3 and c == 0.0
+    for bad in (-0.1, 1.6):
+        with pytest.raises(ValueError, match="gain"):
+            HysteresisCompensation(plant, 1e-3, bad)
