@@ -61,27 +61,30 @@ safety:
 
 # Required, with `controller` (outer hinf) or `pid` and all its gains (outer pid).
 control:
-  # H-inf LSDP controller (Ts = 4 ms). The twin's default is the faster design with
-  # scheduled feedforward (the best measured configuration, README "Tracking"); the
-  # paper's own 1-DOF design is config/controllers/paper_M8_250hz.yaml, feedforward none.
-  controller: controllers/fast_M1_w10_250hz.yaml  # designed for Ts = 4 ms (rate_hz above)
+  # H-inf LSDP controller (Ts = 4 ms). The twin's default is the fast design (W1 = 1 +
+  # 40/s) with scheduled feedforward (the best measured configuration, README "Tracking");
+  # the paper's own 1-DOF design is config/controllers/paper_M8_250hz.yaml, feedforward none.
+  controller: controllers/fast_M1_w40_250hz.yaml  # designed for Ts = 4 ms (rate_hz above)
   model_set: ../calibration/model_set.yaml  # the paper's Table 3 (scheduled feedforward)
   outer: hinf                     # hinf | pid
   feedforward: scheduled          # none | nominal | scheduled
-  feedforward_hysteresis: false   # scheduled only: also cancel the muscle's hysteresis force
-                                  # (off: better p95, but worse worst cases and stalls; README)
+  feedforward_hysteresis: true    # scheduled only: also cancel the muscle's hysteresis force
+  feedforward_hysteresis_gain: 0.5  # ... this fraction of it (1 over-leads a strong muscle)
   pressure_min_bar: 0.0           # outer bounds of the pressure demand (anti-windup), bar gauge
   pressure_max_bar: 4.0
   slack_limit: true               # demand >= the muscle's slack pressure at the angle - margin
   slack_margin_bar: 0.05          # how far below the slack pressure the demand may go, bar
   supply_margin_bar: 0.1          # the demand stays this far below the supply pressure, bar
   ks_conditioning: 0.7            # Ks anti-windup: fraction of Hanus back-calculation, 0..1
-  pressure_gain_per_s: 40.0       # inner FL loop gain Kp (eq. 12), 1/s
-  pressure_integral_per_s: 80.0   # its integral action 1/Ti (valve offset, leakage), 1/s
+  pressure_gain_per_s: 30.0       # inner FL loop gain Kp (eq. 12), 1/s (a host stall holds
+                                  # the valve: the higher Kp, the more a held command moves p)
+  pressure_integral_per_s: 15.0   # its integral action 1/Ti (valve offset, leakage), 1/s;
+                                  # damping ratio sqrt(Kp Ti) / 2 = 0.71 (40 and 80 gave
+                                  # 0.35: it rang at 9 Hz with the arm, docs/lsdp.md)
   flux_floor_bar: 0.02            # flow inversion floor near atmosphere, bar
-  damping_bar_s_per_rad: 0.03     # active damping: demand -= this x (omega_est - r'), bar s/rad
+  damping_bar_s_per_rad: 0.05     # active damping: demand -= this x (omega_est - r'), bar s/rad
                                   # (the arm's ~4 Hz mode once the muscle's friction slides;
-                                  # 0.04 limit-cycles near atmosphere with a strong muscle)
+                                  # 0.06 rings with a strong muscle at 250 Hz)
   damping_fade_bar: 0.4           # below this pressure the damping fades to 0 at atmosphere, bar
   stall_guard_s: 0.002            # after a host stall, this long the inner loop's gain is
                                   # <= 1/stall (a held correction does not overshoot), s

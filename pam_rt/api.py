@@ -143,6 +143,8 @@ def simulate(trajectory="paper", *, config: str | Path | None = None,
         changes["outer"] = outer
     if feedforward is not None:
         changes["feedforward"] = feedforward
+        if feedforward != "scheduled":  # the hysteresis compensation needs the map
+            changes["feedforward_hysteresis"] = False
     if controller is not None:
         changes["controller"] = str(resolve_path(named(controller, "controller")))
     ctl = dataclasses.replace(cfg.control, **changes)

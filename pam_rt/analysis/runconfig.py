@@ -60,7 +60,9 @@ def control_for_rate(
 
     ``controller`` (a path, absolute or against the working folder) replaces the
     configured one and must be designed for ``rate_hz``; the configured one is replaced
-    by its ``_<rate>hz`` sibling when its own sample time differs. Raises
+    by its ``_<rate>hz`` sibling when its own sample time differs. A ``feedforward``
+    other than ``scheduled`` turns the configured hysteresis compensation off (it needs
+    the scheduled map) unless ``hysteresis`` says otherwise. Raises
     :class:`RunConfigError`.
     """
     changes: dict = {}
@@ -68,6 +70,10 @@ def control_for_rate(
         changes["outer"] = outer
     if feedforward is not None:
         changes["feedforward"] = feedforward
+        # the configured compensation rides on the scheduled feedforward: another mode
+        # given in its place drops it, unless asked for (which the cascade then refuses)
+        if feedforward != "scheduled" and hysteresis is None:
+            hysteresis = False
     if hysteresis is not None:
         changes["feedforward_hysteresis"] = hysteresis
     given = controller is not None

@@ -41,12 +41,15 @@ def register(sub) -> None:
     p.add_argument(
         "--feedforward", choices=("none", "nominal", "scheduled"), help="(default: config)"
     )
-    p.add_argument(
+    hy = p.add_mutually_exclusive_group()
+    hy.add_argument(
         "--hysteresis",
         action="store_true",
         help="with --feedforward scheduled: also cancel the muscle's hysteresis "
-        "(calibration/muscle.yaml Dahl element) along the reference",
+        "(calibration/muscle.yaml Dahl element) along the reference (default: config)",
     )
+    hy.add_argument("--no-hysteresis", action="store_true",
+                    help="do not cancel the muscle's hysteresis (default: config)")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="loop rate, Hz (default: the configuration's loop.rate_hz)")
     p.add_argument("--score", choices=("true", "measured"), default="true",
@@ -123,7 +126,7 @@ def run(args) -> int:
             cfg.control, args.rate,
             controller=named(args.controller, "controller") if args.controller else None,
             outer=args.outer, feedforward=args.feedforward,
-            hysteresis=True if args.hysteresis else None,
+            hysteresis=True if args.hysteresis else (False if args.no_hysteresis else None),
         )
     except RunConfigError as exc:
         raise CommandError(str(exc)) from None

@@ -96,7 +96,7 @@ def test_no_trip_with_the_papers_1dof_design(rate):
 
     hz = "1000hz" if rate == 1000.0 else "250hz"
     ctl = dataclasses.replace(
-        SETTINGS.control, feedforward="none",
+        SETTINGS.control, feedforward="none", feedforward_hysteresis=False,
         controller=str(REPO_ROOT / "config" / "controllers" / f"paper_M8_{hz}.yaml"))
     for name in ("paper", "fast_strokes"):
         assert first_trip(run(name, rate, ctl=ctl)) is None, name

@@ -44,7 +44,7 @@ def load(d, name: str):
 @pytest.mark.slow
 def test_controller_load_switches_an_idle_loop_and_refuses_what_it_must(d):
     st = d.request("status")
-    assert st["controller"]["file"] == str(CONTROLLERS / "fast_M1_w10_1000hz.yaml")
+    assert st["controller"]["file"] == str(CONTROLLERS / "fast_M1_w40_1000hz.yaml")
     assert st["controller"]["outer"] == "hinf" and st["controller"]["rate_hz"] == 1000.0
     assert st["controller"]["feedforward"] == "scheduled"
     _, shown = d.cli("controller", "show")

@@ -68,7 +68,7 @@ def test_cli_two_trajectories_no_corners_in_process(tmp_path, capsys):
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     assert d["runs"] == 2 and d["corners"] == 0 and d["rate_hz"] == 250.0
-    assert d["controller_name"] == "fast_M1_w10_250hz"
+    assert d["controller_name"] == "fast_M1_w40_250hz"
     for k in ("max_abs_error_rad", "max_overshoot_rad", "max_velocity_error_rad_s",
               "steady_state_rel_error"):
         assert set(d[k]) == {"median", "p95", "max"}

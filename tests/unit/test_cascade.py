@@ -153,3 +153,35 @@ def test_active_damping_lowers_the_demand_by_kv_times_the_velocity_error(plant, 
                                                      rel=1e-9)
     if not (plain.saturated or damped.saturated):
         assert damped.p_demand < plain.p_demand - 0.5 * kv_eff * (damped.omega_est - rd)
+
+
+@pytest.mark.slow  # two 9 s runs in lockstep at 250 Hz: about 3 s of CPU
+def test_shipped_inner_loop_is_damped_enough_not_to_ring_with_the_arm(plant, sim_settings):
+    """A descent onto 0.248 rad with a strong, low-friction muscle and a small valve (the
+    ±20 % corner where the arm's mode is fastest and least damped): the shipped inner
+    gains (Kp 80, 1/Ti 40: damping ratio 0.71) settle, where the earlier pair (Kp 40,
+    1/Ti 80: 0.35, resonant at 9 Hz) rings with the arm against the fast outer loop."""
+    from pam_rt.analysis.runconfig import control_for_rate
+    from pam_rt.analysis.simrun import run_sim
+    from pam_rt.files.trajectory import StepSpec, TrajectorySpec
+    from pam_rt.model.perturb import Perturb
+
+    ctl = control_for_rate(sim_settings.control, 250.0)
+    kp, ki = ctl.pressure_gain_per_s, ctl.pressure_integral_per_s
+    assert kp / (2.0 * math.sqrt(kp * ki)) > 0.6
+    spec = TrajectorySpec(name="descent", kind="steps", start=1.255, dwell_s=1.5,
+                          transition_s=2.0, steps=(StepSpec(0.248, 3.0, 2.37),),
+                          lead_in_s=2.0, description="strong-corner descent")
+    corner = Perturb(force_scale=1.2, friction_scale=0.8, valve_area_scale=0.8)
+
+    def ss(c):
+        m = run_sim(spec, plant, c, 250.0, seed=0, perturb=corner).metrics()
+        return max(m["steady_state_rel_error"]), m["max_overshoot"]
+
+    ss_new, ov_new = ss(ctl)
+    ss_old, ov_old = ss(dataclasses.replace(ctl, pressure_gain_per_s=40.0,
+                                            pressure_integral_per_s=80.0))
+    print(f"shipped: ss {ss_new:.4f}, overshoot {ov_new:.4f}; "
+          f"Kp 40 / Ki 80: ss {ss_old:.4f}, overshoot {ov_old:.4f}")
+    assert ss_new < 0.005 and ov_new < 0.01
+    assert ss_old > 0.02

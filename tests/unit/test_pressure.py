@@ -257,3 +257,41 @@ def test_after_a_stall_the_gain_is_at_most_one_over_the_gap_for_the_guard_time(p
     assert pc.r_bar_s == pytest.approx(40.0 * e)
     with pytest.raises(ValueError, match="stall guard"):
         PressureController(plant, 40.0, integral_step_s=T, stall_guard_s=-1.0)
+
+
+@pytest.mark.slow  # six 11 s runs in lockstep: about 6 s of CPU
+@pytest.mark.parametrize("rate_hz", [1000.0, 250.0])
+def test_shipped_cascade_holds_pressure_and_tracking_with_a_valve_offset(
+        plant, sim_settings, rate_hz):
+    """The shipped configuration, closed loop, with a +-0.1 V null offset and the leakage
+    band x1.5: in the second half of each dwell the pressure follows its demand within
+    0.01 bar rms, and the tracking (largest angle and velocity error) stays within 1.2x
+    of the unperturbed rig's."""
+    from pam_rt.analysis.runconfig import control_for_rate
+    from pam_rt.analysis.simrun import run_sim
+    from pam_rt.files.trajectory import StepSpec, TrajectorySpec
+    from pam_rt.model.perturb import Perturb
+
+    ctl = control_for_rate(sim_settings.control, rate_hz)
+    spec = TrajectorySpec(name="dwells", kind="steps", start=0.6, dwell_s=2.0,
+                          transition_s=2.0, lead_in_s=2.0, description="offset check",
+                          steps=(StepSpec(1.1, 2.0, 1.5), StepSpec(0.4, 2.0, 1.5)))
+    windows = ((3.0, 4.0), (6.5, 7.5), (10.0, 11.0))  # second halves of the dwells, s
+
+    def run(pt):
+        res = run_sim(spec, plant, ctl, rate_hz, seed=0, perturb=pt)
+        m = res.metrics()
+        k = np.zeros(res.t.shape, bool)
+        for a, b in windows:
+            k |= (res.t >= a) & (res.t < b)
+        rms = float(np.sqrt(np.mean((res.p[k] - res.p_demand[k]) ** 2)))
+        vel = max(m["max_velocity_error_accel"], m["max_velocity_error_decel"])
+        return rms, m["max_abs_error"], vel
+
+    _, e0, v0 = run(Perturb())
+    for off in (-0.1, 0.1):
+        rms, e, v = run(Perturb(valve_offset_V=off, leakage_scale=1.5))
+        print(f"{rate_hz:g} Hz offset {off:+g} V: rms {rms:.4f} bar, error {e:.4f} "
+              f"(nominal {e0:.4f}) rad, velocity {v:.3f} ({v0:.3f}) rad/s")
+        assert rms < 0.01
+        assert e < 1.2 * e0 and v < 1.2 * v0

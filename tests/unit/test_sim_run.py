@@ -56,8 +56,8 @@ def test_cli_json_report(capsys):
     # faster than real time per CPU second (the wall-clock factor is the machine's load)
     assert d["speed_factor_cpu"] > 1.0 and d["speed_factor"] > 0.0
     # the configuration's controller (config/sim.yaml), named in the report
-    assert d["controller"].endswith("fast_M1_w10_1000hz.yaml")
-    assert d["controller_name"] == "fast_M1_w10_1000hz"
+    assert d["controller"].endswith("fast_M1_w40_1000hz.yaml")
+    assert d["controller_name"] == "fast_M1_w40_1000hz"
     assert max(d["steady_state_rel_error"]) < 0.02
     # both scores, the chosen one (true, the default) at the top level
     assert d["score"] == "true"
@@ -128,7 +128,7 @@ def test_cli_load_errors_are_clear_and_nothing_runs(tmp_path, capsys):
         (["--trajectory", str(bad)], "steps[1].angle: angle 1.6 rad is outside the soft"),
         (["--trajectory", SHORT, "--rate", "250", "--controller",
           "config/controllers/paper_M8_1000hz.yaml"], "designed for 1000 Hz, not 250 Hz"),
-        (["--trajectory", SHORT, "--rate", "123"], "fast_M1_w10_123hz.yaml is no such design"),
+        (["--trajectory", SHORT, "--rate", "123"], "fast_M1_w40_123hz.yaml is no such design"),
         (["--trajectory", SHORT, "--controller", str(tmp_path / "none.yaml")],
          "controller file not found"),
         (["--trajectory", SHORT, "--perturb", "mass=2"], "--perturb item 'mass=2'"),
@@ -175,13 +175,14 @@ def test_cli_corners_reports_every_plant_corner(capsys):
 
 def test_hysteresis_compensation_tightens_the_paper_design_on_the_short_run(capsys):
     out = {}
-    for extra in ([], ["--hysteresis"]):
+    for extra in (["--no-hysteresis"], ["--hysteresis"]):
         rc = main(["sim-run", "--trajectory", SHORT, "--rate", "250", "--feedforward",
                    "scheduled", "--controller", "paper_M8_250hz", *extra, "--json"])
         assert rc == 0
         d = json.loads(capsys.readouterr().out)
-        out[bool(extra)] = max(d["max_abs_error_climb"], d["max_abs_error_descent"])
-        assert d["feedforward_hysteresis"] is bool(extra)
+        out[extra == ["--hysteresis"]] = max(d["max_abs_error_climb"],
+                                             d["max_abs_error_descent"])
+        assert d["feedforward_hysteresis"] is (extra == ["--hysteresis"])
     # the Table 3 twin's larger friction element bounds the gain (0.81 measured after the
     # re-fit; the bound was 0.7 on the earlier twin)
     assert out[True] < 0.87 * out[False]
@@ -227,3 +228,23 @@ def test_save_csv_has_a_sidecar_and_a_bad_name_is_refused_before_running(tmp_pat
         assert main(["sim-run", "--trajectory", SHORT, *bad]) != 0
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and not (tmp_path / "s.xlsx").exists()
+
+
+def test_another_feedforward_drops_the_configured_hysteresis_compensation(sim_settings):
+    """The shipped configuration compensates hysteresis on its scheduled feedforward;
+    ``--feedforward none`` (the paper's 1-DOF comparison) runs without it instead of
+    failing, and ``--hysteresis`` with it is still the cascade's clear error."""
+    from pam_rt.analysis.runconfig import control_for_rate
+    from pam_rt.control.errors import ControllerError
+    from pam_rt.control.factory import build_cascade
+    from pam_rt.model.params import load_plant
+
+    assert sim_settings.control.feedforward_hysteresis
+    plain = control_for_rate(sim_settings.control, 1000.0, feedforward="none")
+    assert plain.feedforward == "none" and not plain.feedforward_hysteresis
+    kept = control_for_rate(sim_settings.control, 1000.0, feedforward="scheduled")
+    assert kept.feedforward_hysteresis
+    asked = control_for_rate(sim_settings.control, 1000.0, feedforward="none",
+                             hysteresis=True)
+    with pytest.raises(ControllerError, match="needs feedforward 'scheduled'"):
+        build_cascade(load_plant(REPO_ROOT / "calibration"), asked, 1e-3)
