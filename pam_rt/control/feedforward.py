@@ -102,6 +102,11 @@ class NominalFeedforward(Feedforward):
         return u
 
 
+#: Angle range [rad] and points of the compensation's tables (1 mrad spacing).
+_TABLE_RANGE_RAD = (-0.1, 1.7)
+_TABLE_POINTS = 1801
+
+
 class HysteresisCompensation:
     """Dahl hysteresis force along the reference and the pressure that cancels it.
 
@@ -116,23 +121,47 @@ class HysteresisCompensation:
     def __init__(self, plant: PlantParams, period_s: float, gain: float = 1.0):
         if not 0.0 <= gain <= 1.5:
             raise ValueError(f"hysteresis compensation gain must lie in [0, 1.5], got {gain}")
-        self.mech = plant.mechanism
+        mech = plant.mechanism
         mus = plant.muscle
-        self.fm = mus.force_map
         self.hy = mus.hysteresis
-        self.kap_per_m = 100.0 / mus.nominal_length_m
         self.T = float(period_s)
         self.f_h = 0.0
         self.gain = float(gain)
+        # contraction [%], moment arm [m] and dF/dp [N/bar] of the reference angle,
+        # tabulated once: the slider-crank and the force map cost more per tick than the
+        # rest of the law (1 mrad spacing; all three are smooth in theta)
+        lo, hi = _TABLE_RANGE_RAD
+        n = _TABLE_POINTS
+        dth = (hi - lo) / (n - 1)
+        kap = 100.0 / mus.nominal_length_m
+        self._th0 = lo
+        self._inv_h = 1.0 / dth
+        self._xmax = float(n - 1)
+        self._kappa = [contraction_m(lo + i * dth, mech) * kap for i in range(n)]
+        self._arm = [moment_arm_m(lo + i * dth, mech) for i in range(n)]
+        self._dfdp = [force_coeffs(k, mus.force_map)[1] for k in self._kappa]
 
     def reset(self) -> None:
         self.f_h = 0.0
 
+    def _at(self, r: float) -> tuple[float, float, float]:
+        """(contraction %, moment arm m, dF/dp N/bar) at angle ``r`` [rad], interpolated
+        (held beyond the table)."""
+        x = (r - self._th0) * self._inv_h
+        if not x > 0.0:  # also NaN: the table's first entry
+            return self._kappa[0], self._arm[0], self._dfdp[0]
+        if x >= self._xmax:
+            return self._kappa[-1], self._arm[-1], self._dfdp[-1]
+        i = int(x)
+        w = x - i
+        k, a, f = self._kappa, self._arm, self._dfdp
+        return (k[i] + w * (k[i + 1] - k[i]), a[i] + w * (a[i + 1] - a[i]),
+                f[i] + w * (f[i + 1] - f[i]))
+
     def step(self, r: float, rd: float, p_bar: float, dt: float) -> tuple[float, float]:
-        hy = self.hy
-        kappa = contraction_m(r, self.mech) * self.kap_per_m
-        ldot = -moment_arm_m(r, self.mech) * rd
-        sig, h = dahl_sigma_h(hy, kappa, p_bar)  # the twin's element (plant.py); h includes p
+        kappa, arm, dfdp = self._at(r)
+        ldot = -arm * rd
+        sig, h = dahl_sigma_h(self.hy, kappa, p_bar)  # the twin's element; h includes p
         rate = hysteresis_rate_N_s(self.f_h, ldot, p_bar, sig, h, 0.0)
         if dt == self.T:
             self.f_h += self.T * rate
@@ -141,7 +170,6 @@ class HysteresisCompensation:
             q = 1.0 - sig * abs(ldot) * self.T / h  # one Euler step's contraction
             self.f_h = f_inf + (self.f_h - f_inf) * (q ** (dt / self.T) if q > 0.0 else 0.0)
             rate = hysteresis_rate_N_s(self.f_h, ldot, p_bar, sig, h, 0.0)
-        dfdp = force_coeffs(kappa, self.fm)[1]
         if dfdp <= 0.0:
             return 0.0, 0.0
         return -self.gain * self.f_h / dfdp, -self.gain * rate / dfdp

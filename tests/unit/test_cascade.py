@@ -108,6 +108,30 @@ def test_state_vector_and_no_allocation_per_tick(plant):
     assert grown < 4096
 
 
+def test_the_shipped_cascade_allocates_nothing_per_tick(plant, sim_settings):
+    """config/sim.yaml's cascade: the hysteresis compensation and the active damping are
+    on, and the tick still allocates nothing (a motion that moves the Dahl element)."""
+    import tracemalloc
+
+    from pam_rt.analysis.runconfig import control_for_rate
+
+    ctl = control_for_rate(sim_settings.control, 1000.0)
+    assert ctl.feedforward_hysteresis and ctl.damping_bar_s_per_rad > 0.0
+    c = build_cascade(plant, ctl, 1e-3)
+    c.reset(0.5, 0.9)
+    for k in range(200):
+        c.step(0.5 + 1e-4 * k, 0.1, 0.0, 0.5, 0.9, 1e-3)
+    assert c.ff.hysteresis.f_h != 0.0
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    for k in range(5000):
+        c.step(0.52 - 1e-5 * k, -0.01, 0.0, 0.52, 0.9 + 1e-5 * k, 1e-3)
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
+    assert grown < 4096
+
+
 @pytest.mark.parametrize("outer", ["hinf", "pid"])
 def test_pack_states_writes_what_state_vector_fills(plant, outer):
     c = build_cascade(plant, ControlSettings(outer=outer, feedforward="scheduled"), 1e-3)
