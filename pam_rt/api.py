@@ -130,6 +130,7 @@ def simulate(trajectory="paper", *, config: str | Path | None = None,
     scales the twin: ``{"force": 1.2, "friction": 0.8, "valve": 1.2}``. The start angle
     defaults to the configuration's twin start angle."""
     from pam_rt.analysis.plot import limits_from
+    from pam_rt.analysis.runconfig import feedforward_changes
     from pam_rt.analysis.sim_views import SIM_COLUMNS
     from pam_rt.analysis.simrun import run_sim
     from pam_rt.control.factory import resolve_path
@@ -141,10 +142,7 @@ def simulate(trajectory="paper", *, config: str | Path | None = None,
     changes: dict[str, Any] = {}
     if outer is not None:
         changes["outer"] = outer
-    if feedforward is not None:
-        changes["feedforward"] = feedforward
-        if feedforward != "scheduled":  # the hysteresis compensation needs the map
-            changes["feedforward_hysteresis"] = False
+    changes.update(feedforward_changes(feedforward, None))
     if controller is not None:
         changes["controller"] = str(resolve_path(named(controller, "controller")))
     ctl = dataclasses.replace(cfg.control, **changes)

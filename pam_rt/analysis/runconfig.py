@@ -21,7 +21,7 @@ from pam_rt.control.factory import resolve_path
 from pam_rt.files.controller import load_controller_file
 from pam_rt.settings.control import ControlSettings
 
-__all__ = ["RunConfigError", "control_for_rate", "rate_name"]
+__all__ = ["RunConfigError", "control_for_rate", "feedforward_changes", "rate_name"]
 
 #: Relative tolerance of "the controller's sample time is the loop period".
 _TS_RTOL = 1e-9
@@ -51,6 +51,21 @@ def _fits(ts: float, rate_hz: float) -> bool:
     return math.isclose(ts, 1.0 / rate_hz, rel_tol=_TS_RTOL)
 
 
+def feedforward_changes(feedforward: str | None, hysteresis: bool | None) -> dict:
+    """The ControlSettings fields an override of the feedforward mode and of the
+    hysteresis compensation sets (None: keep the configured one). The compensation rides
+    on the scheduled feedforward: another mode given in its place drops it, unless asked
+    for (which the cascade then refuses with its reason)."""
+    changes: dict = {}
+    if feedforward is not None:
+        changes["feedforward"] = feedforward
+        if feedforward != "scheduled" and hysteresis is None:
+            hysteresis = False
+    if hysteresis is not None:
+        changes["feedforward_hysteresis"] = hysteresis
+    return changes
+
+
 def control_for_rate(
     ctl: ControlSettings, rate_hz: float, *, controller: str | Path | None = None,
     outer: str | None = None, feedforward: str | None = None,
@@ -68,14 +83,7 @@ def control_for_rate(
     changes: dict = {}
     if outer is not None:
         changes["outer"] = outer
-    if feedforward is not None:
-        changes["feedforward"] = feedforward
-        # the configured compensation rides on the scheduled feedforward: another mode
-        # given in its place drops it, unless asked for (which the cascade then refuses)
-        if feedforward != "scheduled" and hysteresis is None:
-            hysteresis = False
-    if hysteresis is not None:
-        changes["feedforward_hysteresis"] = hysteresis
+    changes.update(feedforward_changes(feedforward, hysteresis))
     given = controller is not None
     path = resolve_path(controller if given else ctl.controller)
     if (outer or ctl.outer) == "hinf":
